@@ -1,0 +1,115 @@
+"""C code of a manifold's Functions: generate, compile, load.
+
+Loading a shared library runs its code. The functions here load only the
+library they have just compiled, or a path the caller names explicitly, never
+a path taken from a config file or from data.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Iterable
+
+import casadi as ca
+
+from .errors import CodegenError, CompilerNotFoundError, UnsafePathError
+
+CFLAGS = ("-O2", "-fPIC", "-shared")
+
+
+def _check_name(name: str) -> str:
+    if not isinstance(name, str) or not name.isidentifier() or name.startswith("_"):
+        raise UnsafePathError(f"generated file name must be a C identifier without leading underscore, got {name!r}")
+    return name
+
+
+def _inside(directory: Path, filename: str) -> Path:
+    target = (directory / filename).resolve()
+    if target.parent != directory.resolve():
+        raise UnsafePathError(f"{filename!r} would be written outside {str(directory)!r}")
+    return target
+
+
+def generate(functions: Iterable[ca.Function], directory, name: str = "roscom_manifold") -> Path:
+    """Write ``name.c`` and ``name.h`` with every Function (same names) into ``directory``."""
+    name = _check_name(name)
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    source = _inside(directory, f"{name}.c")
+    _inside(directory, f"{name}.h")
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"})
+    for fn in functions:
+        gen.add(fn)
+    try:
+        gen.generate(str(directory.resolve()) + os.sep)
+    except RuntimeError as exc:
+        raise CodegenError(f"casadi could not generate C for {name!r} in {str(directory)!r}: {exc}") from exc
+    return source
+
+
+def find_compiler() -> str:
+    """``$CC`` if set, else the first of cc, gcc, clang on PATH."""
+    candidates = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
+    for cand in candidates:
+        path = shutil.which(cand)
+        if path:
+            return path
+    raise CompilerNotFoundError(
+        f"no C compiler found (looked for {', '.join(candidates)}); install gcc or set $CC, "
+        "or keep the interpreted path (compiled=False)")
+
+
+def compile_shared(source: Path, output: Path | None = None) -> Path:
+    """Compile one generated ``.c`` file into a shared library beside it (or at ``output``)."""
+    source = Path(source)
+    output = Path(output) if output else source.with_suffix(".so")
+    cmd = [find_compiler(), *CFLAGS, str(source), "-o", str(output), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise CodegenError(f"compiling {str(source)!r} failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
+    return output
+
+
+def load(library, names: Iterable[str]) -> dict[str, ca.Function]:
+    """Load the named Functions from an explicitly given shared library."""
+    library = Path(library)
+    if not library.is_file():
+        raise CodegenError(f"generated library {str(library)!r} does not exist")
+    loaded = {}
+    for fname in names:
+        try:
+            loaded[fname] = ca.external(fname, str(library))
+        except RuntimeError as exc:
+            raise CodegenError(f"could not load {fname!r} from {str(library)!r}: {exc}") from exc
+    return loaded
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("ROSCOM_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "roscom_opt")
+    return Path(root)
+
+
+def compile_functions(functions: dict[str, ca.Function], name: str = "roscom_manifold",
+                      directory=None) -> dict[str, ca.Function]:
+    """Generate, compile and load ``functions``; reuse a cached library with the same source.
+
+    The cache key is the hash of the generated C, so a changed constraint or a
+    new casadi version compiles afresh and a stale library is never loaded.
+    """
+    staging = Path(directory) if directory else cache_dir() / "staging" / f"{os.getpid()}"
+    source = generate(functions.values(), staging, name)
+    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    target_dir = (Path(directory) if directory else cache_dir() / digest)
+    target_dir.mkdir(parents=True, exist_ok=True)
+    library = target_dir / f"{name}.so"
+    if not library.is_file():
+        tmp = target_dir / f".{name}.{os.getpid()}.so"
+        compile_shared(source, tmp)
+        os.replace(tmp, library)  # atomic: a concurrent loader never sees a half-written library
+    if not directory:
+        shutil.rmtree(staging, ignore_errors=True)
+    return load(library, functions)

@@ -1,0 +1,55 @@
+"""Typed exceptions of roscom_opt.
+
+Errors caused by a bad value derive from ``ValueError`` so that generic
+callers can catch them the usual way; every message names the constraint,
+argument or file at fault.
+"""
+
+
+class RoscomError(Exception):
+    """Base class of every error raised by roscom_opt."""
+
+
+class InvalidParameterError(RoscomError, ValueError):
+    """A numeric argument (eta, std, gain, dt, ...) is outside its domain."""
+
+
+class ConstraintDefinitionError(RoscomError, ValueError):
+    """A constraint expression is malformed: not scalar, unknown symbols, duplicate name."""
+
+
+class EmptyBandError(RoscomError, ValueError):
+    """An equality tolerance is too small for its noise: no policy can meet eta."""
+
+    def __init__(self, message: str, constraint: str, min_tolerance: float):
+        super().__init__(message)
+        self.constraint = constraint
+        self.min_tolerance = min_tolerance
+
+
+class ActionError(RoscomError, ValueError):
+    """An action has the wrong size or contains NaN/inf."""
+
+
+class StateError(RoscomError, ValueError):
+    """A state, measurement or parameter passed to the layer has the wrong size or is not finite."""
+
+
+class QPSolverError(RoscomError, RuntimeError):
+    """The QP projection could not be set up or solved and no fallback was allowed."""
+
+
+class CodegenError(RoscomError, RuntimeError):
+    """C code could not be generated, compiled or loaded."""
+
+
+class CompilerNotFoundError(CodegenError):
+    """No C compiler was found on PATH (or named by $CC)."""
+
+
+class UnsafePathError(RoscomError, ValueError):
+    """A generated file name would escape the output directory."""
+
+
+class InsufficientSamplesError(RoscomError, ValueError):
+    """A noise estimate was asked for before it had enough samples and no prior was given."""

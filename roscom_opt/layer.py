@@ -1,0 +1,256 @@
+"""The safety layer: a tangent-space action in, a joint command out, every step.
+
+``SafetyLayer`` is one class for every method: the manifold decides ROSCOM
+(tightened) or ATACOM (``risk="none"``), ``mode`` decides null-space map or
+QP projection, ``level`` velocity or acceleration commands.
+
+The hot path, :meth:`SafetyLayer.command`, copies the inputs into
+preallocated arrays bound once to a compiled Function through
+``Function.buffer()``, triggers it, and reads preallocated outputs. Nothing
+symbolic is built and nothing is allocated per step but the returned copy.
+"""
+from __future__ import annotations
+
+import warnings
+
+import casadi as ca
+import numpy as np
+
+from .errors import ActionError, CompilerNotFoundError, CodegenError, InvalidParameterError, QPSolverError, StateError
+from .manifold import ConstraintManifold
+from .qp import ProjectionQP
+from .tangent import null_space_svd, procrustes_align
+
+LEVELS = ("velocity", "acceleration")
+MODES = ("nullspace", "qp")
+FALLBACKS = ("nullspace", "stop", "raise")
+BASIS_TOLERANCE = 1e-9
+
+
+class _BoundFunction:
+    """A Function with numpy arrays bound to each input and output once (``Function.buffer``)."""
+
+    def __init__(self, fn: ca.Function, inputs: dict[str, np.ndarray]):
+        self._buffer, self.trigger = fn.buffer()
+        self.out: dict[str, np.ndarray] = {}
+        # The buffer holds raw pointers: keep every bound array alive with it.
+        self._inputs = [inputs[fn.name_in(i)] for i in range(fn.n_in())]
+        for i in range(fn.n_in()):
+            array = self._inputs[i]
+            if array.size != fn.nnz_in(i):
+                raise InvalidParameterError(f"input {fn.name_in(i)!r} of {fn.name()} needs {fn.nnz_in(i)} values")
+            self._buffer.set_arg(i, memoryview(array))
+        for i in range(fn.n_out()):
+            array = np.zeros(fn.nnz_out(i))
+            self.out[fn.name_out(i)] = array
+            self._buffer.set_res(i, memoryview(array))
+
+
+def _limit(value, n: int, name: str) -> np.ndarray:
+    if value is None:
+        return np.full(n, np.inf)
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+    if np.any(np.isnan(arr)) or np.any(arr <= 0):
+        raise InvalidParameterError(f"{name} must be > 0 (inf for none), got {value!r}")
+    return arr
+
+
+class SafetyLayer:
+    """Maps an action ``alpha`` in ``[-1, 1]^action_dim`` to a joint velocity or acceleration command.
+
+    Parameters
+    ----------
+    manifold: the tightened manifold (``ConstraintSet.tighten``).
+    dt: control period, used to integrate the slack variables.
+    level: ``"velocity"`` returns ``dq``; ``"acceleration"`` returns ``ddq`` (viability form).
+    mode: ``"nullspace"`` (ATACOM's map) or ``"qp"`` (the null-space command projected onto
+        the linearised tightened set by a QP).
+    K_c, K_v: error-correction gains on ``c`` and, at the acceleration level, on the viability
+        constraint ``psi = dc/dt + K_c c``.
+    velocity_limit, acceleration_limit: per-joint limits the command respects by scaling the
+        action (error correction keeps priority).
+    action_scale: multiplies ``alpha``; by default the largest finite command limit.
+    compiled: ``True`` compiles the Functions to C (raises without a compiler), ``False`` keeps the
+        interpreted CasADi path, ``"auto"`` compiles when a compiler exists and warns otherwise.
+    qp_solver, qp_gamma, qp_fallback: QP mode backend, inequality decay rate, and what a failed
+        solve returns: the null-space command, a stop, or a :class:`QPSolverError`.
+    """
+
+    def __init__(self, manifold: ConstraintManifold, dt: float, level: str = "velocity", mode: str = "nullspace",
+                 K_c: float = 10.0, K_v: float = 20.0, velocity_limit=None, acceleration_limit=None,
+                 action_scale=None, compiled="auto", qp_solver: str = "osqp", qp_gamma: float | None = None,
+                 qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9):
+        if not isinstance(manifold, ConstraintManifold):
+            raise InvalidParameterError(f"manifold must be a ConstraintManifold (from ConstraintSet.tighten), got {type(manifold).__name__}")
+        for name, value, allowed in (("level", level, LEVELS), ("mode", mode, MODES), ("qp_fallback", qp_fallback, FALLBACKS)):
+            if value not in allowed:
+                raise InvalidParameterError(f"{name} must be one of {allowed}, got {value!r}")
+        for name, value in (("dt", dt), ("K_c", K_c), ("K_v", K_v)):
+            if not np.isfinite(value) or value <= 0:
+                raise InvalidParameterError(f"{name} must be finite and > 0, got {value!r}")
+        self.manifold, self.level, self.mode = manifold, level, mode
+        self.dt = float(dt)
+        m = manifold
+        self.nq, self.action_dim = m.nq, m.tangent_dim
+        self.velocity_limit = _limit(velocity_limit, m.nq, "velocity_limit")
+        self.acceleration_limit = _limit(acceleration_limit, m.nq, "acceleration_limit")
+        command_limit = self.velocity_limit if level == "velocity" else self.acceleration_limit
+        finite = command_limit[np.isfinite(command_limit)]
+        default_scale = float(finite.max()) if finite.size else 1.0
+        self.action_scale = _limit(default_scale if action_scale is None else action_scale,
+                                   self.action_dim, "action_scale")
+        self.compiled = False
+        self._functions = self._select_functions(compiled)
+        self._bind(K_c, K_v)
+        self.qp_fallback = qp_fallback
+        self.qp_gamma = float(K_c if qp_gamma is None else qp_gamma)
+        self._qp = None
+        if mode == "qp":
+            eq = np.array([not r.has_slack for r in m.rows])
+            self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
+            self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
+        self.diagnostics = {"rank_deficient": False, "smallest_pivot": np.inf, "basis_resets": 0,
+                            "qp_status": None, "qp_fallbacks": 0, "steps": 0}
+        self._ready = False
+
+    # ----- set-up ------------------------------------------------------------
+    def _select_functions(self, compiled) -> dict[str, ca.Function]:
+        fns = self.manifold.functions
+        if compiled is False:
+            return fns
+        from .codegen import compile_functions
+        try:
+            loaded = compile_functions(fns)
+        except (CompilerNotFoundError, CodegenError) as exc:
+            if compiled is True:
+                raise
+            warnings.warn(f"safety layer runs on the interpreted CasADi path (slower): {exc}", RuntimeWarning)
+            return fns
+        self.compiled = True
+        return loaded
+
+    def _bind(self, K_c: float, K_v: float) -> None:
+        m = self.manifold
+        k, nz = self.action_dim, m.nz
+        self._q, self._dq = np.zeros(m.nq), np.zeros(m.nq)
+        self._s, self._ds = np.zeros(m.n_slack), np.zeros(m.n_slack)
+        self._x, self._dx, self._p = np.zeros(m.nx), np.zeros(m.nx), np.zeros(m.np)
+        self._alpha = np.zeros(k)
+        self._N_prev = np.zeros(nz * k)
+        self._N_view = self._N_prev.reshape(k, nz).T  # column-major, as CasADi stores it
+        inputs = {"q": self._q, "s": self._s, "x": self._x, "p": self._p, "r": m.offsets, "dx": self._dx,
+                  "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([float(K_c)]),
+                  "K_v": np.array([float(K_v)]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
+                  "dt": np.array([self.dt]), "dq": self._dq, "ds": self._ds}
+        name = "velocity_map" if self.level == "velocity" else "acceleration_map"
+        self._map = _BoundFunction(self._functions[name], inputs)
+        self._jac = _BoundFunction(self._functions["manifold_jacobian"], inputs)
+        out = self._map.out
+        self._u = out["u"] if self.level == "velocity" else out["a"]
+        self._J_q = out["J_q"].reshape(m.nq, m.n_rows).T
+
+    # ----- per episode ------------------------------------------------------
+    def reset(self, q0, dq0=None, x=None, p=None) -> None:
+        """Start an episode at ``q0``: slack from the state, a fresh SVD tangent basis."""
+        m = self.manifold
+        self._copy_state(q0, dq0, x, None, p)
+        self._s[:] = m.slack_for(self._q, self._x, self._p)
+        self._jac.trigger()
+        J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
+        self._N_view[...] = null_space_svd(J_z, self.action_dim)
+        if self.level == "acceleration":
+            # Slack rates that make dc/dt = 0 for the given joint velocity, where the slack can move.
+            J_s = J_z[:, m.nq:]
+            self._ds[:] = np.linalg.lstsq(J_s, -J_z[:, :m.nq] @ self._dq, rcond=None)[0] if m.n_slack else 0.0
+        self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None)
+        self._ready = True
+
+    # ----- per step ---------------------------------------------------------
+    def command(self, alpha, q, dq=None, x=None, dx=None, p=None) -> np.ndarray:
+        """Joint command for the action ``alpha`` at the current state."""
+        if not self._ready:
+            raise StateError("call SafetyLayer.reset(q0) before command()")
+        a = np.asarray(alpha, dtype=float)
+        if a.size != self.action_dim:
+            raise ActionError(f"action must have {self.action_dim} elements, got shape {a.shape}")
+        np.multiply(a.reshape(self.action_dim), self.action_scale, out=self._alpha)
+        if not np.isfinite(self._alpha).all():
+            raise ActionError(f"action contains NaN or inf: {a!r}")
+        self._copy_state(q, dq, x, dx, p)
+        self._map.trigger()
+        out = self._map.out
+        if out["basis_defect"][0] > BASIS_TOLERANCE:
+            self._reinitialise_basis()
+        u = self._u
+        if not np.isfinite(u).all():
+            raise StateError(f"safety layer produced a non-finite command {u!r} at q={self._q!r}")
+        pivot = out["smallest_pivot"][0]
+        d = self.diagnostics
+        d["smallest_pivot"] = pivot
+        d["rank_deficient"] = bool(pivot < self.manifold.rank_tol)
+        d["steps"] += 1
+        self._N_prev[:] = out["N"]
+        command = u[:self.nq].copy()
+        if self._qp is not None:
+            command = self._project(command)
+        self._integrate_slack(u[self.nq:])
+        return command
+
+    def _copy_state(self, q, dq, x, dx, p) -> None:
+        for name, value, target in (("q", q, self._q), ("dq", dq, self._dq), ("x", x, self._x),
+                                    ("dx", dx, self._dx), ("p", p, self._p)):
+            if value is None:
+                if name == "q" or (name == "dq" and self.level == "acceleration"):
+                    raise StateError(f"{name} is required at the {self.level} level")
+                continue
+            arr = np.asarray(value, dtype=float)
+            if arr.size != target.size:
+                raise StateError(f"{name} must have {target.size} elements, got shape {arr.shape}")
+            target[:] = arr.reshape(target.size)
+            if not np.isfinite(target).all():
+                raise StateError(f"{name} contains NaN or inf: {arr!r}")
+
+    def _reinitialise_basis(self) -> None:
+        """Consecutive null spaces were too far apart for the polar iteration: restart it from an SVD."""
+        m = self.manifold
+        self._jac.trigger()
+        J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
+        previous = self._N_view.copy()
+        self._N_view[...] = procrustes_align(null_space_svd(J_z, self.action_dim), previous)
+        self.diagnostics["basis_resets"] += 1
+        self._map.trigger()
+
+    def _integrate_slack(self, slack_command: np.ndarray) -> None:
+        dt = self.dt
+        if self.level == "velocity":
+            self._s += dt * slack_command
+        else:  # exact for a double integrator, as the joints are
+            self._s += dt * self._ds + 0.5 * dt * dt * slack_command
+            self._ds += dt * slack_command
+
+    def _project(self, u_ref: np.ndarray) -> np.ndarray:
+        out, m = self._map.out, self.manifold
+        J_q, c, g, J_x_dx = self._J_q, out["c"], out["g_rows"], out["J_x_dx"]
+        if self.level == "velocity":
+            A = J_q
+            shift = J_x_dx
+            lo, hi = -self.velocity_limit, self.velocity_limit
+        else:
+            A = J_q * self.dt
+            shift = J_x_dx + J_q @ self._dq
+            lo = np.maximum(-self.acceleration_limit, (-self.velocity_limit - self._dq) / self.dt)
+            hi = np.minimum(self.acceleration_limit, (self.velocity_limit - self._dq) / self.dt)
+        eq, ineq = self._eq_rows, self._in_rows
+        result = self._qp.solve(u_ref, A[eq], -self.qp_gamma * c[eq] - shift[eq],
+                                A[ineq], -self.qp_gamma * g[ineq] - shift[ineq], lo, hi)
+        self.diagnostics["qp_status"] = result.status
+        if result.success:
+            return result.u.copy()
+        self.diagnostics["qp_fallbacks"] += 1
+        if self.qp_fallback == "raise":
+            raise QPSolverError(f"QP projection failed: {result.status}")
+        if self.qp_fallback == "stop":
+            if self.level == "velocity":
+                return np.zeros(self.nq)
+            return np.clip(-self._dq / self.dt, -self.acceleration_limit, self.acceleration_limit)
+        return u_ref

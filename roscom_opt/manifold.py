@@ -1,0 +1,259 @@
+"""The tightened constraint manifold: slack variables, ``c``, ``J_c``, ``J_x``, and their Functions.
+
+Tightening turns each constraint's noise into numbers (the row offsets ``r``);
+everything symbolic is traced here, once, into named ``casadi.Function``s whose
+inputs include ``r``. A new noise estimate changes ``r``, never a graph, so the
+same compiled code serves every estimate.
+
+Rows of ``c(q, s, x, p; r)``:
+- an equality without tolerance keeps the mean surface: ``f - r`` with ``r = -mu``;
+- an equality with tolerance is its band, two slack rows: ``f - hi + h(s1)`` and ``lo - f + h(s2)``;
+- an inequality: ``g - b + h(s)``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from . import risk
+from .errors import ConstraintDefinitionError, InvalidParameterError
+from .noise import Gaussian, NoiseModel
+from .tangent import DampedPseudoInverse, aligned_basis_sym, box_share_sym
+
+RISKS = ("var", "cvar", "cantelli", "exact", "none")
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of ``c``: ``sign * expr(constraint) - r + [h(s)]``."""
+
+    label: str
+    constraint: str
+    sign: float
+    has_slack: bool
+
+
+class Slack:
+    """A monotone slack ``h(s) >= 0`` that turns ``g <= b`` into ``g - b + h(s) = 0``.
+
+    ``square``: ``h = s^2 / 2`` (the paper's). ``exp``: ``h = exp(beta s)``,
+    strictly positive, so the boundary ``g = b`` is approached but not reached;
+    math.md's ``exp(beta s) - 1`` would let ``h`` go negative and the constraint
+    break by up to 1, so the shift is left out on purpose.
+    """
+
+    KINDS = ("square", "exp")
+
+    def __init__(self, kind: str = "square", beta: float = 10.0):
+        if kind not in self.KINDS:
+            raise InvalidParameterError(f"slack must be one of {self.KINDS}, got {kind!r}")
+        if not np.isfinite(beta) or beta <= 0:
+            raise InvalidParameterError(f"slack_beta must be finite and > 0, got {beta!r}")
+        self.kind, self.beta = kind, float(beta)
+
+    def h(self, s):
+        return 0.5 * s * s if self.kind == "square" else ca.exp(self.beta * s)
+
+    def inverse(self, value: np.ndarray) -> np.ndarray:
+        """The slack that makes ``h(s) = value`` for ``value >= 0`` (clipped where negative)."""
+        if self.kind == "square":
+            return np.sqrt(2.0 * np.maximum(value, 0.0))
+        return np.log(np.maximum(value, 1e-12)) / self.beta
+
+
+class ConstraintManifold:
+    """A :class:`~roscom_opt.constraints.ConstraintSet` tightened to hold with probability ``eta``."""
+
+    def __init__(self, cset, eta: float | Mapping[str, float] = 0.99, risk: str = "cvar",
+                 slack: str = "square", slack_beta: float = 10.0, rank_tol: float = 1e-4):
+        if len(cset) == 0:
+            raise ConstraintDefinitionError("the constraint set is empty")
+        if risk not in RISKS:
+            raise InvalidParameterError(f"risk must be one of {RISKS}, got {risk!r}")
+        if not np.isfinite(rank_tol) or rank_tol <= 0:
+            raise InvalidParameterError(f"rank_tol must be finite and > 0, got {rank_tol!r}")
+        self.constraint_set = cset
+        self.risk = risk
+        self.slack = Slack(slack, slack_beta)
+        self.rank_tol = float(rank_tol)
+        self.eta = self._per_constraint_eta(cset, eta)
+        self.noise: dict[str, NoiseModel] = {c.name: c.noise or Gaussian(0.0, 0.0) for c in cset}
+        self.rows = self._make_rows(cset)
+        self.n_rows = len(self.rows)
+        self.n_equality = sum(not r.has_slack for r in self.rows)
+        self.n_slack = self.n_rows - self.n_equality
+        self.nq, self.nx, self.np = cset.q.numel(), cset.x.numel(), cset.p.numel()
+        self.nz = self.nq + self.n_slack
+        self.tangent_dim = self.nz - self.n_rows
+        if self.tangent_dim <= 0:
+            raise ConstraintDefinitionError(
+                f"{self.n_equality} equality rows on {self.nq} joints leave no tangent space to act in")
+        self.offsets = np.zeros(self.n_rows)
+        self.bounds: dict[str, tuple[float, float]] = {}
+        self.retighten()
+        self._functions: dict[str, ca.Function] | None = None
+
+    # ----- numbers ---------------------------------------------------------
+    @staticmethod
+    def _per_constraint_eta(cset, eta) -> dict[str, float]:
+        if isinstance(eta, Mapping):
+            unknown = set(eta) - set(cset.names)
+            if unknown:
+                raise InvalidParameterError(f"eta given for unknown constraints: {sorted(unknown)}")
+            missing = set(cset.names) - set(eta)
+            if missing:
+                raise InvalidParameterError(f"eta missing for constraints: {sorted(missing)}")
+            values = dict(eta)
+        else:
+            values = {name: eta for name in cset.names}
+        for name, value in values.items():
+            risk.check_eta(value, f"eta of constraint {name!r}")
+        return {name: float(v) for name, v in values.items()}
+
+    @staticmethod
+    def _make_rows(cset) -> list[Row]:
+        rows = []
+        for c in cset:
+            if c.is_equality and c.tolerance == 0.0:
+                rows.append(Row(c.name, c.name, 1.0, False))
+            elif c.is_equality:
+                rows.append(Row(f"{c.name}:upper", c.name, 1.0, True))
+                rows.append(Row(f"{c.name}:lower", c.name, -1.0, True))
+            else:
+                rows.append(Row(c.name, c.name, 1.0, True))
+        return rows
+
+    def set_noise(self, name: str, noise: NoiseModel, retighten: bool = True) -> None:
+        """Replace the noise model of one constraint; margins follow, graphs do not change."""
+        if name not in self.noise:
+            raise InvalidParameterError(f"no constraint named {name!r}; known: {sorted(self.noise)}")
+        if not isinstance(noise, NoiseModel):
+            raise InvalidParameterError(f"noise for {name!r} must be a noise model, got {noise!r}")
+        self.noise[name] = noise
+        if retighten:
+            self.retighten()
+
+    def retighten(self) -> None:
+        """Recompute ``bounds`` and the row offsets from the current noise models."""
+        measure = self.risk
+        for i, row in enumerate(self.rows):
+            c = self.constraint_set[row.constraint]
+            eta, noise = self.eta[c.name], self.noise[c.name]
+            if c.is_equality:
+                lo, hi = noise.equality_band(eta, c.tolerance, measure, c.name)
+                self.bounds[c.name] = (lo, hi)
+                if not row.has_slack:
+                    self.offsets[i] = 0.0 if measure == "none" else noise.center()
+                else:
+                    self.offsets[i] = hi if row.sign > 0 else -lo
+            else:
+                b = noise.inequality_bound(eta, measure)
+                self.bounds[c.name] = (-np.inf, b)
+                self.offsets[i] = b
+
+    # ----- symbols ---------------------------------------------------------
+    @property
+    def functions(self) -> dict[str, ca.Function]:
+        """Named Functions the layer evaluates; :meth:`generate_c` writes exactly these."""
+        if self._functions is None:
+            self._functions = self._build()
+        return self._functions
+
+    def _build(self) -> dict[str, ca.Function]:
+        cs = self.constraint_set
+        q, x, p = cs.q, cs.x, cs.p
+        s = ca.SX.sym("s", self.n_slack)
+        r = ca.SX.sym("r", self.n_rows)
+        exprs = ca.vertcat(*[c.expr for c in cs])
+        index = {name: i for i, name in enumerate(cs.names)}
+        rows, j = [], 0
+        for i, row in enumerate(self.rows):
+            value = row.sign * exprs[index[row.constraint]] - r[i]
+            if row.has_slack:
+                value = value + self.slack.h(s[j])
+                j += 1
+            rows.append(value)
+        c = ca.vertcat(*rows)
+        g_rows = ca.vertcat(*[row.sign * exprs[index[row.constraint]] for row in self.rows]) - r
+        z = ca.vertcat(q, s)
+        J_z, J_x = ca.jacobian(c, z), ca.jacobian(c, x)
+        J_q = J_z[:, :self.nq]
+        dx = ca.SX.sym("dx", self.nx)
+        base_in = [q, s, x, p, r]
+        base_names = ["q", "s", "x", "p", "r"]
+        fns = {
+            "constraint_values": _function("constraint_values", [q, x, p], [exprs], ["q", "x", "p"], ["values"]),
+            "manifold_constraint": _function("manifold_constraint", base_in, [c], base_names, ["c"]),
+            "manifold_jacobian": _function("manifold_jacobian", base_in, [J_z, J_x], base_names, ["J_z", "J_x"]),
+        }
+        k = self.tangent_dim
+        pinv = DampedPseudoInverse(J_z, self.rank_tol)
+        N_prev = ca.SX.sym("N_prev", self.nz, k)
+        alpha = ca.SX.sym("alpha", k)
+        N, defect = aligned_basis_sym(pinv, N_prev)
+        tangent = N @ alpha
+        K_c = ca.SX.sym("K_c")
+        v_max = ca.SX.sym("v_max", self.nq)
+        diag_out = [N, c, g_rows, J_q, J_x @ dx, pinv.smallest_pivot, defect]
+        diag_names = ["N", "c", "g_rows", "J_q", "J_x_dx", "smallest_pivot", "basis_defect"]
+
+        correction = -pinv.apply(K_c * c + J_x @ dx)
+        u = self._boxed(correction, tangent, -v_max, v_max)
+        fns["velocity_map"] = _function(
+            "velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max], [u] + diag_out,
+            base_names + ["dx", "N_prev", "alpha", "K_c", "v_max"], ["u"] + diag_names)
+
+        dq, ds = ca.SX.sym("dq", self.nq), ca.SX.sym("ds", self.n_slack)
+        K_v, a_max, dt = ca.SX.sym("K_v"), ca.SX.sym("a_max", self.nq), ca.SX.sym("dt")
+        v = ca.vertcat(dq, ds)
+        rate = J_z @ v + J_x @ dx                      # dc/dt
+        viability = rate + K_c * c                     # psi: zero keeps c decaying at rate K_c
+        curvature = ca.jacobian(rate, ca.vertcat(z, x)) @ ca.vertcat(v, dx)
+        correction = -pinv.apply(K_v * viability + curvature + K_c * rate)
+        lo = ca.fmax(-a_max, (-v_max - dq) / dt)
+        hi = ca.fmin(a_max, (v_max - dq) / dt)
+        a = self._boxed(correction, tangent, lo, hi)
+        fns["acceleration_map"] = _function(
+            "acceleration_map",
+            base_in + [dq, ds, dx, N_prev, alpha, K_c, K_v, v_max, a_max, dt], [a, viability] + diag_out,
+            base_names + ["dq", "ds", "dx", "N_prev", "alpha", "K_c", "K_v", "v_max", "a_max", "dt"],
+            ["a", "viability"] + diag_names)
+        return fns
+
+    def _boxed(self, correction, tangent, lo, hi):
+        """Scale the action into the joint box, slack rates alike; clip where correction alone leaves it."""
+        nq = self.nq
+        beta = box_share_sym(correction[:nq], tangent[:nq], lo, hi)
+        u = correction + beta * tangent
+        return ca.vertcat(ca.fmin(ca.fmax(u[:nq], lo), hi), u[nq:])
+
+    # ----- numeric helpers for set-up ---------------------------------------
+    def slack_for(self, q, x=None, p=None) -> np.ndarray:
+        """Slack values that put ``(q, s)`` on the manifold where ``q`` satisfies the inequalities."""
+        values = np.asarray(self.functions["constraint_values"](q, _col(x, self.nx), _col(p, self.np))).ravel()
+        names = self.constraint_set.names
+        h = np.array([self.offsets[i] - row.sign * values[names.index(row.constraint)]
+                      for i, row in enumerate(self.rows) if row.has_slack])
+        return self.slack.inverse(h)
+
+    def generate_c(self, directory, name: str = "roscom_manifold") -> "Path":
+        """Write C source and header of :attr:`functions` into ``directory``; return the ``.c`` path."""
+        from .codegen import generate
+        return generate(self.functions.values(), directory, name)
+
+    def row_labels(self) -> list[str]:
+        return [row.label for row in self.rows]
+
+
+def _function(name, inputs, outputs, names_in, names_out) -> ca.Function:
+    """A Function with dense outputs, so that callers bind plain column-major arrays."""
+    return ca.Function(name, inputs, [ca.densify(o) for o in outputs], names_in, names_out)
+
+
+def _col(value, n: int) -> np.ndarray:
+    if value is None:
+        return np.zeros(n)
+    return np.asarray(value, dtype=float).reshape(n)
