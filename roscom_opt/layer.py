@@ -133,7 +133,7 @@ class SafetyLayer:
         m = self.manifold
         k, nz = self.action_dim, m.nz
         self._q, self._dq = np.zeros(m.nq), np.zeros(m.nq)
-        self._s, self._ds = np.zeros(m.n_slack), np.zeros(m.n_slack)
+        self._s = np.zeros(m.n_slack)
         self._x, self._dx, self._p = np.zeros(m.nx), np.zeros(m.nx), np.zeros(m.np)
         self._alpha = np.zeros(k)
         self._N_prev = np.zeros(nz * k)
@@ -141,28 +141,47 @@ class SafetyLayer:
         inputs = {"q": self._q, "s": self._s, "x": self._x, "p": self._p, "r": m.offsets, "dx": self._dx,
                   "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([float(K_c)]),
                   "K_v": np.array([float(K_v)]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
-                  "dt": np.array([self.dt]), "dq": self._dq, "ds": self._ds}
+                  "dt": np.array([self.dt]), "dq": self._dq}
         name = "velocity_map" if self.level == "velocity" else "acceleration_map"
         self._map = _BoundFunction(self._functions[name], inputs)
         self._jac = _BoundFunction(self._functions["manifold_jacobian"], inputs)
+        rows = "constraint_rows" if self.level == "velocity" else "viability_rows"
+        self._rows = _BoundFunction(self._functions[rows], inputs)
         out = self._map.out
-        self._u = out["u"] if self.level == "velocity" else out["a"]
+        self._u = out["u"]
         self._J_q = out["J_q"].reshape(m.nq, m.n_rows).T
 
+    @property
+    def outputs(self) -> dict[str, np.ndarray]:
+        """The map's outputs of the last step (``u`` = [command; slack rates], ``N``, ``c``, ...), by name.
+
+        Arrays are overwritten by the next step; copy what you keep.
+        """
+        return self._map.out
+
+    @property
+    def slack(self) -> np.ndarray:
+        return self._s
+
     # ----- per episode ------------------------------------------------------
-    def reset(self, q0, dq0=None, x=None, p=None) -> None:
-        """Start an episode at ``q0``: slack from the state, a fresh SVD tangent basis."""
+    def reset(self, q0, dq0=None, x=None, p=None, dx=None) -> None:
+        """Start an episode at the state: slack from the state, a fresh SVD tangent basis.
+
+        A state outside the tightened inequalities gets zero slack there, and
+        error correction brings it back; ``diagnostics["start_violation"]``
+        says by how much it started outside.
+        """
         m = self.manifold
-        self._copy_state(q0, dq0, x, None, p)
-        self._s[:] = m.slack_for(self._q, self._x, self._p)
+        self._copy_state(q0, dq0, x, dx, p)
+        self._rows.trigger()
+        rows = self._rows.out["rows"]
+        self._s[:] = m.slack_from_rows(rows)
+        slack_rows = [i for i, row in enumerate(m.rows) if row.has_slack]
         self._jac.trigger()
         J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
         self._N_view[...] = null_space_svd(J_z, self.action_dim)
-        if self.level == "acceleration":
-            # Slack rates that make dc/dt = 0 for the given joint velocity, where the slack can move.
-            J_s = J_z[:, m.nq:]
-            self._ds[:] = np.linalg.lstsq(J_s, -J_z[:, :m.nq] @ self._dq, rcond=None)[0] if m.n_slack else 0.0
-        self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None)
+        self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
+                                start_violation=float(max(0.0, rows[slack_rows].max(initial=0.0))))
         self._ready = True
 
     # ----- per step ---------------------------------------------------------
@@ -193,7 +212,7 @@ class SafetyLayer:
         command = u[:self.nq].copy()
         if self._qp is not None:
             command = self._project(command)
-        self._integrate_slack(u[self.nq:])
+        self._s += self.dt * u[self.nq:]
         return command
 
     def _copy_state(self, q, dq, x, dx, p) -> None:
@@ -220,17 +239,9 @@ class SafetyLayer:
         self.diagnostics["basis_resets"] += 1
         self._map.trigger()
 
-    def _integrate_slack(self, slack_command: np.ndarray) -> None:
-        dt = self.dt
-        if self.level == "velocity":
-            self._s += dt * slack_command
-        else:  # exact for a double integrator, as the joints are
-            self._s += dt * self._ds + 0.5 * dt * dt * slack_command
-            self._ds += dt * slack_command
-
     def _project(self, u_ref: np.ndarray) -> np.ndarray:
         out, m = self._map.out, self.manifold
-        J_q, c, g, J_x_dx = self._J_q, out["c"], out["g_rows"], out["J_x_dx"]
+        J_q, g, J_x_dx = self._J_q, out["g_rows"], out["J_x_dx"]
         if self.level == "velocity":
             A = J_q
             shift = J_x_dx
@@ -241,7 +252,7 @@ class SafetyLayer:
             lo = np.maximum(-self.acceleration_limit, (-self.velocity_limit - self._dq) / self.dt)
             hi = np.minimum(self.acceleration_limit, (self.velocity_limit - self._dq) / self.dt)
         eq, ineq = self._eq_rows, self._in_rows
-        result = self._qp.solve(u_ref, A[eq], -self.qp_gamma * c[eq] - shift[eq],
+        result = self._qp.solve(u_ref, A[eq], -self.qp_gamma * g[eq] - shift[eq],
                                 A[ineq], -self.qp_gamma * g[ineq] - shift[ineq], lo, hi)
         self.diagnostics["qp_status"] = result.status
         if result.success:

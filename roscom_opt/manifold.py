@@ -206,21 +206,29 @@ class ConstraintManifold:
             "velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max], [u] + diag_out,
             base_names + ["dx", "N_prev", "alpha", "K_c", "v_max"], ["u"] + diag_names)
 
-        dq, ds = ca.SX.sym("dq", self.nq), ca.SX.sym("ds", self.n_slack)
+        # Acceleration level (the reference ATACOM): the slack sits on the viability
+        # constraint psi = J_q dq + J_x dx + K_c * row + h(s), so that psi = 0 makes
+        # every row decay at rate K_c; psi has the same Jacobian [J_q, diag h'(s)]
+        # in (dq, s) as c has in (q, s), so the tangent basis above serves both.
+        dq = ca.SX.sym("dq", self.nq)
         K_v, a_max, dt = ca.SX.sym("K_v"), ca.SX.sym("a_max", self.nq), ca.SX.sym("dt")
-        v = ca.vertcat(dq, ds)
-        rate = J_z @ v + J_x @ dx                      # dc/dt
-        viability = rate + K_c * c                     # psi: zero keeps c decaying at rate K_c
-        curvature = ca.jacobian(rate, ca.vertcat(z, x)) @ ca.vertcat(v, dx)
-        correction = -pinv.apply(K_v * viability + curvature + K_c * rate)
+        viability_free = J_q @ dq + J_x @ dx + K_c * g_rows
+        psi = viability_free + (c - g_rows)
+        drift = ca.jacobian(psi, ca.vertcat(q, x)) @ ca.vertcat(dq, dx)
+        correction = -pinv.apply(K_v * psi + drift)
         lo = ca.fmax(-a_max, (-v_max - dq) / dt)
         hi = ca.fmin(a_max, (v_max - dq) / dt)
         a = self._boxed(correction, tangent, lo, hi)
+        diag_out[1] = psi
         fns["acceleration_map"] = _function(
             "acceleration_map",
-            base_in + [dq, ds, dx, N_prev, alpha, K_c, K_v, v_max, a_max, dt], [a, viability] + diag_out,
-            base_names + ["dq", "ds", "dx", "N_prev", "alpha", "K_c", "K_v", "v_max", "a_max", "dt"],
-            ["a", "viability"] + diag_names)
+            base_in + [dq, dx, N_prev, alpha, K_c, K_v, v_max, a_max, dt], [a] + diag_out,
+            base_names + ["dq", "dx", "N_prev", "alpha", "K_c", "K_v", "v_max", "a_max", "dt"],
+            ["u"] + diag_names)
+        fns["constraint_rows"] = _function("constraint_rows", [q, x, p, r], [g_rows], ["q", "x", "p", "r"], ["rows"])
+        fns["viability_rows"] = _function(
+            "viability_rows", [q, x, p, r, dq, dx, K_c], [viability_free],
+            ["q", "x", "p", "r", "dq", "dx", "K_c"], ["rows"])
         return fns
 
     def _boxed(self, correction, tangent, lo, hi):
@@ -231,13 +239,15 @@ class ConstraintManifold:
         return ca.vertcat(ca.fmin(ca.fmax(u[:nq], lo), hi), u[nq:])
 
     # ----- numeric helpers for set-up ---------------------------------------
+    def slack_from_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Slack values that zero the slack rows, given their slack-free values (``g - b`` or ``psi``)."""
+        values = np.asarray(rows, dtype=float).ravel()
+        return self.slack.inverse(-values[[i for i, row in enumerate(self.rows) if row.has_slack]])
+
     def slack_for(self, q, x=None, p=None) -> np.ndarray:
-        """Slack values that put ``(q, s)`` on the manifold where ``q`` satisfies the inequalities."""
-        values = np.asarray(self.functions["constraint_values"](q, _col(x, self.nx), _col(p, self.np))).ravel()
-        names = self.constraint_set.names
-        h = np.array([self.offsets[i] - row.sign * values[names.index(row.constraint)]
-                      for i, row in enumerate(self.rows) if row.has_slack])
-        return self.slack.inverse(h)
+        """Velocity-level slack that puts ``(q, s)`` on the manifold where ``q`` keeps the inequalities."""
+        rows = self.functions["constraint_rows"](q, _col(x, self.nx), _col(p, self.np), self.offsets)
+        return self.slack_from_rows(np.asarray(rows))
 
     def generate_c(self, directory, name: str = "roscom_manifold") -> "Path":
         """Write C source and header of :attr:`functions` into ``directory``; return the ``.c`` path."""

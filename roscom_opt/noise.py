@@ -97,6 +97,10 @@ class OnlineGaussian(NoiseModel):
             raise InvalidParameterError(f"window must be >= 2 or None, got {window!r}")
         if int(min_samples) < 2:
             raise InvalidParameterError(f"min_samples must be >= 2, got {min_samples!r}")
+        if window is not None and int(min_samples) > int(window):
+            # A window holds at most `window` samples: such an estimate could never become ready.
+            raise InvalidParameterError(
+                f"min_samples={min_samples!r} exceeds window={window!r}: the estimate would never be ready")
         self.window = None if window is None else int(window)
         self.min_samples = int(min_samples)
         self.prior = prior

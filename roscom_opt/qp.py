@@ -77,6 +77,10 @@ class ProjectionQP:
         self._u[n_eq:self.m] = b_in
         self._l[self.m:] = lo
         self._u[self.m:] = hi
+        if self._residual(u_ref) <= self.tolerance:
+            # A feasible reference is its own projection: exact, and no solver call.
+            self._x[:] = u_ref
+            return QPResult(self._x, True, "reference feasible", 0.0)
         if self.solver == "osqp":
             x, status = self._solve_osqp()
         else:
@@ -98,7 +102,7 @@ class ProjectionQP:
     def _solve_osqp(self):
         self._Ax_dense[...] = self._A.T
         self._osqp.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
-        res = self._osqp.solve()
+        res = self._osqp.solve(raise_error=False)
         status = res.info.status
         if res.info.status_val not in (1, 2):  # solved, solved inaccurate
             return None, status

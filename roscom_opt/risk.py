@@ -39,6 +39,13 @@ def check_std(std, name: str = "std") -> np.ndarray:
     return std
 
 
+def _check_mean(mean, name: str = "mean") -> np.ndarray:
+    mean = np.asarray(mean, dtype=float)
+    if not np.all(np.isfinite(mean)):
+        raise InvalidParameterError(f"{name} must be finite, got {mean!r}")
+    return mean
+
+
 def _check_measure(measure: str, allowed: tuple[str, ...]) -> None:
     if measure not in allowed:
         raise InvalidParameterError(f"measure must be one of {allowed}, got {measure!r}")
@@ -66,7 +73,7 @@ def inequality_bound(mean, std, eta, measure: str = "var") -> np.ndarray:
 
     ``measure="none"`` ignores the noise (ATACOM's use): ``b = 0``.
     """
-    mean = np.asarray(mean, dtype=float)
+    mean = _check_mean(mean)
     std = check_std(std)
     k = kappa(eta, measure)
     if measure == "none":
@@ -128,7 +135,7 @@ def equality_band(mean, std, eta, tolerance=0.0, measure: str = "var", name: str
     :class:`EmptyBandError` naming the smallest tolerance that would work.
     """
     _check_measure(measure, EQUALITY_MEASURES)
-    mean = np.asarray(mean, dtype=float)
+    mean = _check_mean(mean)
     std = check_std(std)
     eta = check_eta(eta)
     delta = np.asarray(tolerance, dtype=float)
@@ -149,8 +156,10 @@ def equality_band(mean, std, eta, tolerance=0.0, measure: str = "var", name: str
     if measure == "exact":
         w = exact_half_width(std, eta, delta)
         return -mean - w, -mean + w
-    k = _two_sided_kappa(eta, measure)
-    return -delta - mean + k * std, delta - mean - k * std
+    # Same band as ``-delta - mu + k*sigma <= f <= delta - mu - k*sigma``, written as
+    # centre -/+ half-width so that rounding can never invert it at delta = min_tolerance.
+    half = delta - _two_sided_kappa(eta, measure) * std
+    return -mean - half, -mean + half
 
 
 def _empirical_tail(samples: np.ndarray, level, measure: str, upper: bool) -> np.ndarray:
@@ -192,12 +201,16 @@ def empirical_equality_band(samples, eta, tolerance=0.0, measure: str = "var", n
     upper = float(_empirical_tail(eps, level, measure, upper=True))
     lower = float(_empirical_tail(eps, level, measure, upper=False))
     delta = float(tolerance)
+    if not np.isfinite(delta) or delta < 0.0:
+        raise InvalidParameterError(f"tolerance of {name!r} must be finite and >= 0, got {tolerance!r}")
     if delta == 0.0:
         return -upper, -lower
-    lo, hi = -delta - lower, delta - upper
-    if lo > hi:
-        needed = (upper - lower) / 2.0
+    # The band ``-delta - lower <= f <= delta - upper``, as centre -/+ half-width, so that
+    # ``delta = min_tolerance`` is accepted exactly and rounding cannot invert the band.
+    needed = (upper - lower) / 2.0
+    if delta < needed:
         raise EmptyBandError(
             f"equality {name!r}: tolerance {delta:.6g} is too small for the sampled noise at eta={eta:.6g}; "
             f"the smallest tolerance that works is {needed:.6g}", constraint=name, min_tolerance=needed)
-    return lo, hi
+    centre, half = -(upper + lower) / 2.0, delta - needed
+    return centre - half, centre + half

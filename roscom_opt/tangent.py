@@ -13,10 +13,11 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-# Floors inside square roots: they keep a singular J J^T finite so that the
-# adaptive damping below can see it, instead of turning it into inf or NaN.
-_PIVOT_FLOOR = 1e-30
-POLAR_ITERATIONS = 3
+# Pivots below this are treated as zero: their column is dropped, as in a
+# semi-definite Cholesky, so that a singular J J^T stays finite (instead of
+# growing into inf and NaN) and the adaptive damping below can see it.
+_PIVOT_FLOOR = 1e-24
+POLAR_ITERATIONS = 4
 
 
 def cholesky_sym(A: ca.SX) -> tuple[ca.SX, ca.SX]:
@@ -25,10 +26,11 @@ def cholesky_sym(A: ca.SX) -> tuple[ca.SX, ca.SX]:
     L = ca.SX.zeros(m, m)
     for j in range(m):
         d = A[j, j] - ca.sumsqr(L[j, :j]) if j else A[j, j]
+        kept = d > _PIVOT_FLOOR
         L[j, j] = ca.sqrt(ca.fmax(d, _PIVOT_FLOOR))
         for i in range(j + 1, m):
             off = A[i, j] - ca.dot(L[i, :j], L[j, :j]) if j else A[i, j]
-            L[i, j] = off / L[j, j]
+            L[i, j] = ca.if_else(kept, off / L[j, j], 0.0)
     pivots = ca.diag(L)
     smallest = pivots[0]
     for i in range(1, m):

@@ -1,0 +1,123 @@
+"""The ``roscom`` command: train, evaluate, plot, demo.
+
+    roscom train --env circle --algo roscom-ppo --seed 0 [--total-steps N] [--epochs E] [--run-dir DIR]
+                 [--eta 0.99] [--risk cvar|var|cantelli|exact] [--noise known|online] [--mode nullspace|qp]
+                 [--eval-episodes K] [--config FILE] [--overwrite] [--no-progress]
+    roscom evaluate RUN_DIR [--episodes N] [--seed S]
+    roscom plot RUN_DIR [RUN_DIR ...] [--out PNG] [--x epoch|env_steps]
+    roscom demo [--total-steps N] [--run-dir runs/demo] [--seed S]
+
+Usage errors (an unknown env or algo, a bad value) exit with code 2, a missing or
+already used run folder with 1, an interrupt with 130.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import InvalidParameterError
+from .experiments.config import LAYER_MODES, NOISE_MODES, RISKS, TrainConfig, read_config_file
+from .experiments.training import ALGORITHMS, DEMO_TOTAL_STEPS, ENVIRONMENTS
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="roscom", description="Safe RL on stochastic constraint manifolds (ROSCOM).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    t = sub.add_parser("train", help="train an agent and write a run folder",
+                       description="Train an agent with the paper's hyper-parameters (Table I circle, Table II "
+                                   "air hockey); CLI options override a --config file, which overrides the tables.")
+    t.add_argument("--env", choices=sorted(ENVIRONMENTS), default=None, help="task (default circle)")
+    t.add_argument("--algo", choices=sorted(ALGORITHMS), default=None, help="algorithm (default roscom-ppo)")
+    t.add_argument("--seed", type=int, default=None)
+    t.add_argument("--total-steps", type=int, default=None, help="env steps (default epochs * horizon)")
+    t.add_argument("--epochs", type=int, default=None, help="PPO rollouts of n_steps each")
+    t.add_argument("--n-steps", type=int, default=None, help="horizon: env steps per rollout")
+    t.add_argument("--run-dir", type=Path, default=None, help="default runs/<env>/<algo>/seed<k>")
+    t.add_argument("--eta", type=float, default=None, help="safety probability (default 0.99)")
+    t.add_argument("--risk", choices=RISKS, default=None, help="tightening of the noisy constraints (ROSCOM)")
+    t.add_argument("--noise", choices=NOISE_MODES, default=None, help="declared noise or online estimate (ROSCOM)")
+    t.add_argument("--mode", choices=LAYER_MODES, default=None, help="safety layer: null-space map or QP")
+    t.add_argument("--eval-episodes", type=int, default=None, help="episodes of the final evaluation")
+    t.add_argument("--config", type=Path, default=None, help="a .json/.toml/.yaml config (TrainConfig keys)")
+    t.add_argument("--overwrite", action="store_true", help="replace the files of an existing run folder")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar (per-epoch lines only)")
+
+    e = sub.add_parser("evaluate", help="evaluate a trained run and write evaluation.json")
+    e.add_argument("run_dir", type=Path)
+    e.add_argument("--episodes", type=int, default=None, help="default: the run's eval_episodes")
+    e.add_argument("--seed", type=int, default=None, help="default: the run's evaluation seed")
+
+    p = sub.add_parser("plot", help="draw J and c_avg learning curves of one or several runs")
+    p.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
+    p.add_argument("--out", type=Path, default=None, help="PNG path (default learning_curves.png, or "
+                                                            "RUN_DIR/learning_curve.png for a single run)")
+    p.add_argument("--x", choices=("epoch", "env_steps"), default="epoch")
+
+    d = sub.add_parser("demo", help="train ROSCOM-PPO and ATACOM-PPO on the circle and compare them")
+    d.add_argument("--total-steps", type=int, default=DEMO_TOTAL_STEPS,
+                   help=f"env steps per algorithm (default {DEMO_TOTAL_STEPS})")
+    d.add_argument("--run-dir", type=Path, default=Path("runs/demo"))
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def _train_config(args) -> TrainConfig:
+    """Table defaults of the chosen env <- the --config file <- the command-line options."""
+    data = read_config_file(args.config) if args.config is not None else {}
+    overrides = {"env": args.env, "algo": args.algo, "seed": args.seed, "total_steps": args.total_steps,
+                 "epochs": args.epochs, "n_steps": args.n_steps, "eta": args.eta, "risk": args.risk,
+                 "noise": args.noise, "mode": args.mode, "eval_episodes": args.eval_episodes}
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig.from_dict(data)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "train":
+            from .experiments.training import train
+
+            try:
+                config = _train_config(args)
+            except InvalidParameterError as exc:
+                parser.error(str(exc))
+            train(config, args.run_dir, progress=False if args.no_progress else None, overwrite=args.overwrite)
+        elif args.command == "evaluate":
+            from .experiments.training import evaluate_run, format_summary
+
+            if args.episodes is not None and args.episodes <= 0:
+                parser.error("--episodes must be > 0")
+            result = evaluate_run(args.run_dir, episodes=args.episodes, seed=args.seed)
+            print(format_summary(result))
+            print(f"wrote {args.run_dir / 'evaluation.json'}")
+        elif args.command == "plot":
+            from .experiments.plots import plot_runs
+
+            out = args.out
+            if out is None:
+                out = args.run_dirs[0] / "learning_curve.png" if len(args.run_dirs) == 1 else Path("learning_curves.png")
+            print(f"wrote {plot_runs(args.run_dirs, out, x=args.x)}")
+        elif args.command == "demo":
+            from .experiments.training import run_demo
+
+            if args.total_steps <= 0:
+                parser.error("--total-steps must be > 0")
+            run_demo(args.total_steps, args.run_dir, seed=args.seed, progress=False if args.no_progress else None)
+    except (FileNotFoundError, FileExistsError) as exc:
+        print(f"roscom: error: {exc}", file=sys.stderr)
+        return 1
+    except InvalidParameterError as exc:
+        print(f"roscom: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("roscom: interrupted; the run folder keeps the epochs written so far", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,21 @@
+"""Experiments of the paper (Sec. V): training, evaluation metrics, learning curves.
+
+- :class:`TrainConfig`: Table I (circle) / Table II (air hockey) hyper-parameters.
+- :func:`train`, :func:`evaluate_run`, :func:`run_demo`: run folders under ``runs/``.
+- :data:`ALGORITHMS` / :func:`register_algorithm`, :data:`ENVIRONMENTS`: pluggable by name.
+- :func:`episode_metrics`, :func:`aggregate`: J, R, c_avg, c_max, violation rate.
+- :func:`plot_runs`: learning-curve PNG.
+
+The command line is ``roscom`` (:mod:`roscom_opt.cli`).
+"""
+from .config import TABLE_DEFAULTS, TrainConfig
+from .metrics import EPOCH_COLUMNS, aggregate, episode_metrics, evaluate_model, read_metrics, step_violation
+from .plots import plot_runs
+from .training import (ALGORITHMS, DEMO_TOTAL_STEPS, ENVIRONMENTS, AlgorithmSpec, EnvSpec, TrainResult,
+                       evaluate_run, load_run, register_algorithm, run_demo, train)
+
+__all__ = [
+    "ALGORITHMS", "DEMO_TOTAL_STEPS", "ENVIRONMENTS", "EPOCH_COLUMNS", "TABLE_DEFAULTS", "AlgorithmSpec", "EnvSpec",
+    "TrainConfig", "TrainResult", "aggregate", "episode_metrics", "evaluate_model", "evaluate_run", "load_run",
+    "plot_runs", "read_metrics", "register_algorithm", "run_demo", "step_violation", "train",
+]

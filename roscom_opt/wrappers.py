@@ -1,0 +1,131 @@
+"""A gymnasium wrapper that puts a :class:`SafetyLayer` between an agent and a task.
+
+The agent acts in the tangent space (``Box(-1, 1, (action_dim,))``); the
+wrapper turns each action into the task's joint command. ``info["cost"]``
+passes through untouched, and ``info["safety"]`` carries the layer's
+diagnostics.
+
+A task the wrapper can drive has, besides the gymnasium API:
+- ``command_level`` (``"velocity"`` or ``"acceleration"``), ``dt``, ``velocity_limit``;
+- ``manifold_state()`` -> dict with ``q, dq, x, dx, p_measured, p_nominal``;
+- ``constraint_set()`` -> the task's :class:`~roscom_opt.ConstraintSet` in ``q, x, p``.
+Its native action space bounds the joint command.
+
+The same class serves every method: ROSCOM tightens with known or online
+noise and feeds nominal parameters; ATACOM uses ``risk="none"`` and feeds the
+measured parameters, as ATACOM is used with a noisy sensor.
+"""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from .errors import InvalidParameterError
+from .layer import SafetyLayer
+from .noise import Gaussian, OnlineGaussian
+
+PARAMETERS = ("nominal", "measured")
+REQUIRED = ("command_level", "dt", "velocity_limit", "manifold_state", "constraint_set")
+
+
+def _task(env: gym.Env):
+    task = env.unwrapped
+    missing = [name for name in REQUIRED if not hasattr(task, name)]
+    if missing:
+        raise InvalidParameterError(f"{type(task).__name__} cannot be wrapped: it lacks {missing}")
+    return task
+
+
+class SafeActionWrapper(gym.Wrapper):
+    """Tangent-space actions in, safe joint commands to the task.
+
+    ``parameters``: feed the layer ``p_nominal`` (ROSCOM: the noise is in the
+    margins) or ``p_measured`` (ATACOM with a noisy sensor).
+    ``online``: estimate each noisy constraint's noise from the measurement
+    stream (the constraint at ``p_measured`` minus at ``p_nominal``); the
+    estimates persist across episodes and re-tighten the margins every step,
+    with the declared noise as the prior until ``min_samples`` are seen.
+    """
+
+    def __init__(self, env: gym.Env, layer: SafetyLayer, parameters: str = "nominal", online: bool = False,
+                 window: int | None = None, min_samples: int = 30):
+        super().__init__(env)
+        if parameters not in PARAMETERS:
+            raise InvalidParameterError(f"parameters must be one of {PARAMETERS}, got {parameters!r}")
+        self.task = _task(env)
+        self.layer = layer
+        self.parameters = parameters
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(layer.action_dim,), dtype=np.float32)
+        m = layer.manifold
+        self._values = m.functions["constraint_values"]
+        self.estimators: dict[str, OnlineGaussian] = {}
+        if online:
+            for c in m.constraint_set:
+                if c.noise is not None:
+                    prior = c.noise if isinstance(c.noise, Gaussian) else None
+                    est = OnlineGaussian(window=window, min_samples=min_samples, prior=prior)
+                    self.estimators[c.name] = est
+                    m.set_noise(c.name, est, retighten=False)
+            m.retighten()
+        self._names = m.constraint_set.names
+
+    def _state(self):
+        st = self.task.manifold_state()
+        p = st["p_nominal"] if self.parameters == "nominal" else st["p_measured"]
+        return st, p
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        st, p = self._state()
+        self.layer.reset(st["q"], st["dq"], st["x"], p)
+        self._observe_noise(st)
+        info["safety"] = dict(self.layer.diagnostics)
+        return obs, info
+
+    def step(self, action):
+        st, p = self._state()
+        command = self.layer.command(action, st["q"], st["dq"], st["x"], st["dx"], p)
+        obs, reward, terminated, truncated, info = self.env.step(command.astype(self.env.action_space.dtype))
+        self._observe_noise(self.task.manifold_state())
+        info["safety"] = dict(self.layer.diagnostics)
+        return obs, reward, terminated, truncated, info
+
+    def _observe_noise(self, st) -> None:
+        if not self.estimators:
+            return
+        measured = np.asarray(self._values(st["q"], st["x"], st["p_measured"])).ravel()
+        nominal = np.asarray(self._values(st["q"], st["x"], st["p_nominal"])).ravel()
+        for i, name in enumerate(self._names):
+            est = self.estimators.get(name)
+            if est is not None:
+                est.update(measured[i] - nominal[i])
+        self.layer.manifold.retighten()
+
+
+METHODS = ("roscom", "atacom")
+
+
+def make_safe_env(env: gym.Env | str, method: str = "roscom", risk: str = "cvar", eta: float | None = None,
+                  noise: str = "known", mode: str = "nullspace", env_kwargs: dict | None = None,
+                  **layer_kwargs) -> SafeActionWrapper:
+    """Wrap a task for ROSCOM (``risk`` in var/cvar/cantelli/exact; ``noise`` known or online) or ATACOM.
+
+    The layer's command limits are the task's: ``velocity_limit``, and its native
+    action bounds at its command level.
+    """
+    if method not in METHODS:
+        raise InvalidParameterError(f"method must be one of {METHODS}, got {method!r}")
+    if noise not in ("known", "online"):
+        raise InvalidParameterError(f"noise must be 'known' or 'online', got {noise!r}")
+    if isinstance(env, str):
+        env = gym.make(env, **(env_kwargs or {}))
+    task = _task(env)
+    eta = float(getattr(task, "eta", 0.99) if eta is None else eta)
+    manifold = task.constraint_set().tighten(eta=eta, risk="none" if method == "atacom" else risk)
+    limits = {"velocity_limit": task.velocity_limit}
+    high = np.asarray(env.action_space.high, dtype=float)
+    limits["acceleration_limit" if task.command_level == "acceleration" else "velocity_limit"] = (
+        high if task.command_level == "acceleration" else np.minimum(high, task.velocity_limit))
+    layer = SafetyLayer(manifold, dt=task.dt, level=task.command_level, mode=mode, **{**limits, **layer_kwargs})
+    return SafeActionWrapper(env, layer, parameters="measured" if method == "atacom" else "nominal",
+                             online=(noise == "online" and method == "roscom"))
