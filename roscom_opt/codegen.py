@@ -50,6 +50,28 @@ def generate(functions: Iterable[ca.Function], directory, name: str = "roscom_ma
     return source
 
 
+def write_example(functions: Iterable[ca.Function], directory, function: str = "velocity_map",
+                  name: str = "roscom_manifold") -> Path:
+    """Generate the C of ``functions`` plus a standalone ``main.c`` and ``Makefile`` calling ``function``.
+
+    The example reads the Function's inputs from stdin and prints its outputs
+    (or times ``--bench N`` calls with ``clock_gettime``): the way a controller
+    links and calls the generated code, with all memory allocated up front.
+    """
+    functions = list(functions)
+    if function not in {fn.name() for fn in functions}:
+        raise CodegenError(f"no Function named {function!r} to call; have {[fn.name() for fn in functions]}")
+    directory = Path(directory)
+    generate(functions, directory, name)
+    templates = Path(__file__).with_name("templates")
+    main = (templates / "controller_main.c").read_text()
+    main = main.replace("@HEADER@", f"{name}.h").replace("@FUNCTION@", _check_name(function))
+    _inside(directory, "main.c").write_text(main)
+    makefile = (templates / "Makefile").read_text().replace("@NAME@", name)
+    _inside(directory, "Makefile").write_text(makefile)
+    return directory / "Makefile"
+
+
 def find_compiler() -> str:
     """``$CC`` if set, else the first of cc, gcc, clang on PATH."""
     candidates = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]

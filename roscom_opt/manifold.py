@@ -254,6 +254,11 @@ class ConstraintManifold:
         from .codegen import generate
         return generate(self.functions.values(), directory, name)
 
+    def write_c_example(self, directory, function: str = "velocity_map", name: str = "roscom_manifold"):
+        """Generated C plus a standalone controller example (``main.c``, ``Makefile``) in ``directory``."""
+        from .codegen import write_example
+        return write_example(self.functions.values(), directory, function, name)
+
     def row_labels(self) -> list[str]:
         return [row.label for row in self.rows]
 

@@ -95,8 +95,11 @@ def plot_runs(run_dirs: Sequence[str | Path], out: str | Path, x: str = "epoch",
     xlabel = "epoch (one PPO rollout)" if x == "epoch" else "env steps"
     axes[0].set_ylabel("J (discounted return, deterministic eval)")
     axes[1].set_ylabel("c_avg (mean per-step cost)")
+    from matplotlib.ticker import MaxNLocator
+
     for ax in axes:
         ax.set_xlabel(xlabel)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     steps_per_epoch = {i.get("n_steps") for i in infos}
