@@ -18,6 +18,7 @@ import numpy as np
 
 from .errors import ActionError, CompilerNotFoundError, CodegenError, InvalidParameterError, QPSolverError, StateError
 from .manifold import ConstraintManifold
+from .fastcall import BoundFunction
 from .qp import ProjectionQP
 from .tangent import null_space_svd, procrustes_align
 
@@ -25,25 +26,6 @@ LEVELS = ("velocity", "acceleration")
 MODES = ("nullspace", "qp")
 FALLBACKS = ("nullspace", "stop", "raise")
 BASIS_TOLERANCE = 1e-9
-
-
-class _BoundFunction:
-    """A Function with numpy arrays bound to each input and output once (``Function.buffer``)."""
-
-    def __init__(self, fn: ca.Function, inputs: dict[str, np.ndarray]):
-        self._buffer, self.trigger = fn.buffer()
-        self.out: dict[str, np.ndarray] = {}
-        # The buffer holds raw pointers: keep every bound array alive with it.
-        self._inputs = [inputs[fn.name_in(i)] for i in range(fn.n_in())]
-        for i in range(fn.n_in()):
-            array = self._inputs[i]
-            if array.size != fn.nnz_in(i):
-                raise InvalidParameterError(f"input {fn.name_in(i)!r} of {fn.name()} needs {fn.nnz_in(i)} values")
-            self._buffer.set_arg(i, memoryview(array))
-        for i in range(fn.n_out()):
-            array = np.zeros(fn.nnz_out(i))
-            self.out[fn.name_out(i)] = array
-            self._buffer.set_res(i, memoryview(array))
 
 
 def _limit(value, n: int, name: str) -> np.ndarray:
@@ -143,10 +125,10 @@ class SafetyLayer:
                   "K_v": np.array([float(K_v)]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
                   "dt": np.array([self.dt]), "dq": self._dq}
         name = "velocity_map" if self.level == "velocity" else "acceleration_map"
-        self._map = _BoundFunction(self._functions[name], inputs)
-        self._jac = _BoundFunction(self._functions["manifold_jacobian"], inputs)
+        self._map = BoundFunction(self._functions[name], inputs)
+        self._jac = BoundFunction(self._functions["manifold_jacobian"], inputs)
         rows = "constraint_rows" if self.level == "velocity" else "viability_rows"
-        self._rows = _BoundFunction(self._functions[rows], inputs)
+        self._rows = BoundFunction(self._functions[rows], inputs)
         out = self._map.out
         self._u = out["u"]
         self._J_q = out["J_q"].reshape(m.nq, m.n_rows).T

@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from .errors import InvalidParameterError
+from .fastcall import BoundFunction
 from .layer import SafetyLayer
 from .noise import Gaussian, OnlineGaussian
 
@@ -43,12 +44,13 @@ class SafeActionWrapper(gym.Wrapper):
     margins) or ``p_measured`` (ATACOM with a noisy sensor).
     ``online``: estimate each noisy constraint's noise from the measurement
     stream (the constraint at ``p_measured`` minus at ``p_nominal``); the
-    estimates persist across episodes and re-tighten the margins every step,
-    with the declared noise as the prior until ``min_samples`` are seen.
+    estimates persist across episodes and re-tighten the margins every
+    ``retighten_every`` steps, with the declared noise as the prior until
+    ``min_samples`` are seen.
     """
 
     def __init__(self, env: gym.Env, layer: SafetyLayer, parameters: str = "nominal", online: bool = False,
-                 window: int | None = None, min_samples: int = 30):
+                 window: int | None = None, min_samples: int = 30, retighten_every: int = 10):
         super().__init__(env)
         if parameters not in PARAMETERS:
             raise InvalidParameterError(f"parameters must be one of {PARAMETERS}, got {parameters!r}")
@@ -56,8 +58,16 @@ class SafeActionWrapper(gym.Wrapper):
         self.layer = layer
         self.parameters = parameters
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(layer.action_dim,), dtype=np.float32)
+        if int(retighten_every) < 1:
+            raise InvalidParameterError(f"retighten_every must be >= 1, got {retighten_every!r}")
+        self.retighten_every = int(retighten_every)
         m = layer.manifold
-        self._values = m.functions["constraint_values"]
+        self._q, self._x = np.zeros(m.nq), np.zeros(m.nx)
+        self._p_measured, self._p_nominal = np.zeros(m.np), np.zeros(m.np)
+        values = m.functions["constraint_values"]
+        self._measured = BoundFunction(values, {"q": self._q, "x": self._x, "p": self._p_measured})
+        self._nominal = BoundFunction(values, {"q": self._q, "x": self._x, "p": self._p_nominal})
+        self._observed = 0
         self.estimators: dict[str, OnlineGaussian] = {}
         if online:
             for c in m.constraint_set:
@@ -93,13 +103,19 @@ class SafeActionWrapper(gym.Wrapper):
     def _observe_noise(self, st) -> None:
         if not self.estimators:
             return
-        measured = np.asarray(self._values(st["q"], st["x"], st["p_measured"])).ravel()
-        nominal = np.asarray(self._values(st["q"], st["x"], st["p_nominal"])).ravel()
+        self._q[:], self._x[:] = st["q"], st["x"]
+        self._p_measured[:], self._p_nominal[:] = st["p_measured"], st["p_nominal"]
+        self._measured.trigger()
+        self._nominal.trigger()
+        measured, nominal = self._measured.out["values"], self._nominal.out["values"]
         for i, name in enumerate(self._names):
             est = self.estimators.get(name)
             if est is not None:
                 est.update(measured[i] - nominal[i])
-        self.layer.manifold.retighten()
+        self._observed += 1
+        # Margins move slowly with the estimate; re-tightening is numbers only, but not free.
+        if self._observed % self.retighten_every == 0:
+            self.layer.manifold.retighten()
 
 
 METHODS = ("roscom", "atacom")

@@ -153,24 +153,26 @@ class TrainConfig:
         _positive("ppo_epochs", self.ppo_epochs)
         _positive("eval_episodes", self.eval_episodes)
         if self.epoch_eval_episodes < 0:
-            raise InvalidParameterError(f"epoch_eval_episodes must be >= 0, got {self.epoch_eval_episodes}")
+            raise InvalidParameterError(
+                f"config key 'epoch_eval_episodes' must be >= 0, got {self.epoch_eval_episodes}")
         _positive("torch_threads", self.torch_threads)
         if self.total_steps is not None:
             _positive("total_steps", self.total_steps)
         for name in ("actor_lr", "critic_lr"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise InvalidParameterError(f"{name} must be finite and > 0, got {value!r}")
+                raise InvalidParameterError(f"config key {name!r} must be finite and > 0, got {value!r}")
         if not (0.0 < self.gamma <= 1.0):
-            raise InvalidParameterError(f"gamma must lie in (0, 1], got {self.gamma!r}")
+            raise InvalidParameterError(f"config key 'gamma' must lie in (0, 1], got {self.gamma!r}")
         if not (0.0 <= self.gae_lambda <= 1.0):
-            raise InvalidParameterError(f"gae_lambda must lie in [0, 1], got {self.gae_lambda!r}")
+            raise InvalidParameterError(f"config key 'gae_lambda' must lie in [0, 1], got {self.gae_lambda!r}")
         if not (0.0 < self.clip_range < 1.0):
-            raise InvalidParameterError(f"clip_range must lie in (0, 1), got {self.clip_range!r}")
+            raise InvalidParameterError(f"config key 'clip_range' must lie in (0, 1), got {self.clip_range!r}")
         if not (0.0 < self.eta < 1.0):
-            raise InvalidParameterError(f"eta must lie in (0, 1), got {self.eta!r}")
+            raise InvalidParameterError(f"config key 'eta' must lie in (0, 1), got {self.eta!r}")
         if not self.net_arch or any(int(w) <= 0 for w in self.net_arch):
-            raise InvalidParameterError(f"net_arch must be a non-empty list of positive layer widths, got {self.net_arch!r}")
+            raise InvalidParameterError(
+                f"config key 'net_arch' must be a non-empty list of positive layer widths, got {self.net_arch!r}")
         _choice("risk", self.risk, RISKS)
         _choice("noise", self.noise, NOISE_MODES)
         _choice("mode", self.mode, LAYER_MODES)
