@@ -99,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
 
             out = args.out
             if out is None:
-                out = args.run_dirs[0] / "learning_curve.png" if len(args.run_dirs) == 1 else Path("learning_curves.png")
+                single = len(args.run_dirs) == 1
+                out = args.run_dirs[0] / "learning_curve.png" if single else Path("learning_curves.png")
             print(f"wrote {plot_runs(args.run_dirs, out, x=args.x)}")
         elif args.command == "demo":
             from .experiments.training import run_demo

@@ -155,8 +155,9 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     out = {}
     for algo in ("roscom-ppo", "atacom-ppo", "ppo"):
-        config = TrainConfig.for_env("circle", algo=algo, seed=1, total_steps=1000, epoch_eval_episodes=1,
-                                     eval_episodes=2)
+        # n_steps 500 (Table I), two rollouts; fewer SGD passes and eval episodes keep it quick.
+        config = TrainConfig.for_env("circle", algo=algo, seed=1, total_steps=1000, ppo_epochs=3,
+                                     epoch_eval_episodes=1, eval_episodes=2)
         out[algo] = train(config, root / algo, progress=False, log=None, plot=(algo == "roscom-ppo"))
     return out
 
