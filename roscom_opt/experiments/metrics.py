@@ -56,7 +56,7 @@ def episode_metrics(rewards: Sequence[float], costs: Sequence[float], violations
         return {"J": nan, "R": nan, "c_avg": nan, "c_max": nan, "violation_rate": nan, "episode_length": 0,
                 "violations": 0}
     return {
-        "J": float(np.sum(r * gamma ** np.arange(1, n + 1))),
+        "J": float(np.sum(r * gamma ** np.arange(n))),
         "R": float(r.sum()),
         "c_avg": float(c.mean()),
         "c_max": float(c.max()),
@@ -81,7 +81,7 @@ def aggregate(episodes: Iterable[dict]) -> dict[str, float]:
         "R": float(np.mean([e["R"] for e in eps])),
         "c_avg": float(c_avg.mean()),
         "c_max": float(max(e["c_max"] for e in eps)),
-        "violation_rate": float(np.mean([e["violation_rate"] for e in eps])),
+        "violation_rate": float(sum(e["violations"] for e in eps) / steps),
         "episode_length": float(steps / len(eps)),
         "episodes": len(eps),
         "J_std": float(J.std()),
