@@ -219,10 +219,6 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, progress: b
     if existing and not overwrite:
         raise FileExistsError(f"{run_dir} already holds a run ({', '.join(existing)}); "
                               f"pass overwrite=True (--overwrite) or choose another run folder")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    for name in existing:
-        (run_dir / name).unlink()
-    write_json(run_dir / "config.json", config.to_dict())
 
     import torch
     from stable_baselines3.common.monitor import Monitor
@@ -230,10 +226,15 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, progress: b
 
     torch.set_num_threads(config.torch_threads)
     started = time.perf_counter()
+    # Build everything before touching the run folder: a task that cannot be built leaves no trace.
     train_env = algo.make_env(config)
     violation_names = spec.violation_names if spec.violation_names is not None else inequality_names(train_env)
     vec_env = DummyVecEnv([lambda: Monitor(train_env)])
     model = algo.make_model(vec_env, config)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in existing:
+        (run_dir / name).unlink()
+    write_json(run_dir / "config.json", config.to_dict())
     if progress is None:
         progress = progress_bar_available()
     if log is not None:
@@ -284,7 +285,11 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, progress: b
 
 def evaluate_config(model, config: TrainConfig, episodes: int, seed: int | None = None,
                     violation_names=None) -> dict[str, Any]:
-    """Deterministic evaluation on a fresh env seeded with ``seed`` (default: the config's eval seed)."""
+    """Deterministic evaluation on a fresh env seeded with ``seed`` (default: the config's eval seed).
+
+    A fresh env means, with ``noise="online"``, a fresh noise estimator that starts from the declared
+    prior: the evaluation does not inherit what the training env estimated.
+    """
     env = algorithm_spec(config.algo).make_env(config)
     try:
         if violation_names is None:
