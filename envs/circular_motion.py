@@ -19,6 +19,8 @@ from roscom_opt.constraints import ConstraintSet
 from roscom_opt.errors import ActionError, InvalidParameterError, StateError
 from roscom_opt.noise import Gaussian
 
+from .noise_laws import law
+
 NOMINAL_RADIUS = 1.0
 NOMINAL_FLOOR_OFFSET = 0.5
 START_Q = (-1.0, 0.0)
@@ -47,10 +49,11 @@ class CircularMotionEnv(gym.Env):
     Cost (``info["cost"]``)
         ``| ||q|| - (1 + eps_r) | + C_ineq`` with ``C_ineq = |y + 0.5 + eps_f|``
         when ``y < -(0.5 + eps_f)`` (Eq. 29-30). ``eps_r`` and ``eps_f`` are
-        independent draws of ``N(noise_mean, noise_std**2)`` taken at every
-        step; the sensor's ``eps_r'`` and ``eps_f'`` are two further
-        independent draws, so the measurement carries no information about the
-        noise the cost is charged against.
+        independent draws of ``noise_mean + noise_std * z`` taken at every
+        step, ``z`` standardised from ``noise_law`` (Gaussian by default; see
+        ``roscom_envs.noise_laws``); the sensor's ``eps_r'`` and ``eps_f'`` are
+        two further independent draws, so the measurement carries no
+        information about the noise the cost is charged against.
     Termination
         Only when the state stops being finite (a NaN action, say); then
         ``info["non_finite_state"]`` is True. Episodes are otherwise truncated
@@ -73,7 +76,7 @@ class CircularMotionEnv(gym.Env):
     def __init__(self, render_mode: str | None = None, *, goal_angle: float = 0.0,
                  random_goal: bool = False, a_max: float = 10.0, v_max: float = 1.0,
                  dt: float = 0.01, noise_mean: float = 0.0, noise_std: float = 0.05,
-                 eta: float = 0.99):
+                 eta: float = 0.99, noise_law: str = "gaussian"):
         _require(math.isfinite(goal_angle), "goal_angle", goal_angle, "be finite")
         _require(_positive(a_max), "a_max", a_max, "be finite and > 0")
         _require(_positive(v_max), "v_max", v_max, "be finite and > 0")
@@ -95,6 +98,8 @@ class CircularMotionEnv(gym.Env):
         self.noise_mean = float(noise_mean)
         self.noise_std = float(noise_std)
         self.eta = float(eta)
+        self.noise_law = noise_law
+        self._standard_draw = law(noise_law)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
 
         self.action_space = spaces.Box(-self.a_max, self.a_max, shape=(2,), dtype=np.float32)
@@ -207,7 +212,7 @@ class CircularMotionEnv(gym.Env):
     # -- internals -----------------------------------------------------------
 
     def _draw_noise(self) -> None:
-        self.np_random.standard_normal(out=self._noise)
+        self._standard_draw(self.np_random, self._noise)
         self._noise *= self.noise_std
         self._noise += self.noise_mean
         self._measurement[:] = self._p_nominal + self._noise[_MEASURED]
