@@ -188,7 +188,8 @@ class ProjectionQP:
             model.settings = {"primal_tol": self.tolerance, "iter_limit": self.max_iter}
             self._daqp = model
         else:
-            flag = self._daqp.update(f=self._q, A=self._A, bupper=bu, blower=bl)
+            # An empty A cannot be updated (daqp indexes its first row); a box-only QP has none.
+            flag = self._daqp.update(f=self._q, A=self._A if m else None, bupper=bu, blower=bl)
             if flag < 0:
                 self._daqp = None
                 return None, f"daqp update failed ({_DAQP_STATUS.get(flag, flag)})"

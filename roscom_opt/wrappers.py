@@ -17,6 +17,8 @@ measured parameters, as ATACOM is used with a noisy sensor.
 """
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 
@@ -47,10 +49,14 @@ class SafeActionWrapper(gym.Wrapper):
     estimates persist across episodes and re-tighten the margins every
     ``retighten_every`` steps, with the declared noise as the prior until
     ``min_samples`` are seen.
+    A simulator fault (a non-finite state, or joint speeds beyond
+    ``fault_speed_factor`` times the limit) terminates the episode with
+    ``info["safety"]["fault"]`` saying why, and a warning.
     """
 
     def __init__(self, env: gym.Env, layer: SafetyLayer, parameters: str = "nominal", online: bool = False,
-                 window: int | None = None, min_samples: int = 30, retighten_every: int = 10):
+                 window: int | None = None, min_samples: int = 30, retighten_every: int = 10,
+                 fault_speed_factor: float = 10.0):
         super().__init__(env)
         if parameters not in PARAMETERS:
             raise InvalidParameterError(f"parameters must be one of {PARAMETERS}, got {parameters!r}")
@@ -61,6 +67,9 @@ class SafeActionWrapper(gym.Wrapper):
         if int(retighten_every) < 1:
             raise InvalidParameterError(f"retighten_every must be >= 1, got {retighten_every!r}")
         self.retighten_every = int(retighten_every)
+        if not fault_speed_factor > 1.0:
+            raise InvalidParameterError(f"fault_speed_factor must be > 1, got {fault_speed_factor!r}")
+        self.fault_speed_factor = float(fault_speed_factor)
         m = layer.manifold
         self._q, self._x = np.zeros(m.nq), np.zeros(m.nx)
         self._p_measured, self._p_nominal = np.zeros(m.np), np.zeros(m.np)
@@ -96,9 +105,27 @@ class SafeActionWrapper(gym.Wrapper):
         st, p = self._state()
         command = self.layer.command(action, st["q"], st["dq"], st["x"], st["dx"], p)
         obs, reward, terminated, truncated, info = self.env.step(command.astype(self.env.action_space.dtype))
-        self._observe_noise(self.task.manifold_state())
-        info["safety"] = dict(self.layer.diagnostics)
+        st = self.task.manifold_state()
+        fault = self._fault(st)
+        if fault is None:
+            self._observe_noise(st)
+        info["safety"] = dict(self.layer.diagnostics, fault=fault)
+        if fault is not None:
+            # A simulator that blew up is the task's fault, not the agent's: end the
+            # episode, say why, and keep training (the next reset starts afresh).
+            warnings.warn(f"{type(self.task).__name__}: {fault}; episode terminated", RuntimeWarning)
+            terminated = True
         return obs, reward, terminated, truncated, info
+
+    def _fault(self, st) -> str | None:
+        """A non-finite state, or joint speeds beyond ``fault_speed_factor`` times the limit."""
+        for key in ("q", "dq", "x", "dx"):
+            if not np.all(np.isfinite(st[key])):
+                return f"non-finite {key} from the simulator"
+        limit = self.layer.velocity_limit * self.fault_speed_factor
+        if np.any(np.abs(st["dq"]) > limit):
+            return f"joint speed {np.max(np.abs(st['dq'])):.3g} beyond {self.fault_speed_factor:g}x the limit"
+        return None
 
     def _observe_noise(self, st) -> None:
         if not self.estimators:

@@ -94,3 +94,15 @@ def test_bad_configuration_is_a_typed_error():
         SafeActionWrapper(gym.make(ENV), env.layer, parameters="true")
     with pytest.raises(InvalidParameterError, match="cannot be wrapped"):
         SafeActionWrapper(gym.make("Pendulum-v1"), env.layer)
+
+
+def test_exploding_simulator_terminates_the_episode_and_says_why():
+    env = make_safe_env(ENV)
+    env.reset(seed=0)
+    env.unwrapped.set_state([-1.0, 0.0], [0.0, 500.0])  # as if the simulator returned an absurd velocity
+    with pytest.warns(RuntimeWarning, match="beyond"):
+        _, _, terminated, _, info = env.step(env.action_space.sample())
+    assert terminated and "joint speed" in info["safety"]["fault"]
+    env.reset(seed=1)
+    _, _, terminated, _, info = env.step(env.action_space.sample())
+    assert not terminated and info["safety"]["fault"] is None
