@@ -1,16 +1,22 @@
 <?xml version="1.0"?>
 <!--
-  An air-hockey mallet on a rod, to be attached rigidly to a robot flange.
+  An air-hockey mallet on an angled rod, to be attached rigidly to a robot
+  flange.
 
-  The root link "mallet_mount" stands for the flange it is attached to: the
-  environment merges this file into the arm's URDF by re-parenting the joint
-  "mallet_mount_joint" onto the arm's last link, so PyBullet simulates one
-  rigid multibody and the symbolic kinematics reads the very same joints.
-  The mount frame is the iiwa's lbr_iiwa_link_7 frame; the iiwa's flange face
-  lies 0.045 m along its z axis.
+  The root link "mallet_mount" stands for the flange: the environment merges
+  this file into the arm's URDF by re-parenting "mallet_mount_joint" onto the
+  arm's last link, so PyBullet simulates one rigid multibody and the symbolic
+  kinematics reads the very same joints. The mount frame is the iiwa's
+  lbr_iiwa_link_7 frame, whose flange face lies 0.045 m along z.
 
-  "mallet_tip" is the bottom centre of the striking disk: the point whose
-  height the table constraints and the cost are written for.
+  The striking disk is tilted 30 degrees about the rod: with the disk flat on
+  the table the rod leans forward, which moves the wrist back and up and
+  extends the iiwa's reach along the table by about 0.2 m (the air-hockey
+  challenge's striker leans for the same reason).
+
+  "mallet_tip" is the bottom centre of the disk, its z axis pointing out of
+  the bottom face: the point whose height the table constraints and the cost
+  are written for.
 -->
 <robot name="mallet">
   <material name="MalletRed">
@@ -24,44 +30,50 @@
 
   <joint name="mallet_mount_joint" type="fixed">
     <parent link="mallet_mount"/>
-    <child link="mallet"/>
+    <child link="mallet_rod"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 
-  <!-- Rod from the flange face (z = 0.045) to the disk (z = 0.17), then the
-       disk: radius 0.04815 m as the air-hockey challenge's mallet, 0.03 m tall
-       so it covers the puck's 0.0149 m whenever its bottom is in the band. -->
-  <link name="mallet">
+  <!-- from the flange face (z = 0.045) to the disk (z = 0.27) -->
+  <link name="mallet_rod">
     <inertial>
-      <origin xyz="0 0 0.16" rpy="0 0 0"/>
-      <mass value="0.2"/>
-      <inertia ixx="5e-4" ixy="0" ixz="0" iyy="5e-4" iyz="0" izz="1.5e-4"/>
+      <origin xyz="0 0 0.1575" rpy="0 0 0"/>
+      <mass value="0.1"/>
+      <inertia ixx="4.3e-4" ixy="0" ixz="0" iyy="4.3e-4" iyz="0" izz="8e-6"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0.1075" rpy="0 0 0"/>
-      <geometry>
-        <cylinder radius="0.0125" length="0.125"/>
-      </geometry>
+      <origin xyz="0 0 0.1575" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.0125" length="0.225"/></geometry>
       <material name="RodGrey"/>
     </visual>
+    <collision>
+      <origin xyz="0 0 0.1575" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.0125" length="0.225"/></geometry>
+    </collision>
+  </link>
+
+  <joint name="mallet_disk_joint" type="fixed">
+    <parent link="mallet_rod"/>
+    <child link="mallet_disk"/>
+    <origin xyz="0 0 0.27" rpy="0 0.5235987755982988 0"/>
+  </joint>
+
+  <!-- radius 0.04815 m as the air-hockey challenge's mallet; 0.03 m tall, so
+       it covers the puck's 0.0149 m whenever its bottom is in the band -->
+  <link name="mallet_disk">
+    <inertial>
+      <origin xyz="0 0 0.015" rpy="0 0 0"/>
+      <mass value="0.1"/>
+      <inertia ixx="6.5e-5" ixy="0" ixz="0" iyy="6.5e-5" iyz="0" izz="1.16e-4"/>
+    </inertial>
     <visual>
-      <origin xyz="0 0 0.185" rpy="0 0 0"/>
-      <geometry>
-        <cylinder radius="0.04815" length="0.03"/>
-      </geometry>
+      <origin xyz="0 0 0.015" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.04815" length="0.03"/></geometry>
       <material name="MalletRed"/>
     </visual>
     <collision>
-      <origin xyz="0 0 0.1075" rpy="0 0 0"/>
-      <geometry>
-        <cylinder radius="0.0125" length="0.125"/>
-      </geometry>
-    </collision>
-    <collision>
-      <origin xyz="0 0 0.185" rpy="0 0 0"/>
-      <geometry>
-        <cylinder radius="0.04815" length="0.03"/>
-      </geometry>
+      <origin xyz="0 0 0.015" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.04815" length="0.03"/></geometry>
     </collision>
     <contact>
       <lateral_friction value="0.2"/>
@@ -70,12 +82,12 @@
   </link>
 
   <joint name="mallet_tip_joint" type="fixed">
-    <parent link="mallet"/>
+    <parent link="mallet_disk"/>
     <child link="mallet_tip"/>
-    <origin xyz="0 0 0.2" rpy="0 0 0"/>
+    <origin xyz="0 0 0.03" rpy="0 0 0"/>
   </joint>
 
-  <!-- A marker frame: a tiny mass keeps PyBullet from giving it the default 1 kg. -->
+  <!-- a marker frame; the tiny mass keeps PyBullet from giving it its default 1 kg -->
   <link name="mallet_tip">
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>

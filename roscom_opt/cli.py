@@ -1,4 +1,4 @@
-"""The ``roscom`` command: train, evaluate, plot, demo.
+"""The ``roscom`` command: train, evaluate, plot, demo, verify, codegen.
 
     roscom train --env circle --algo roscom-ppo --seed 0 [--total-steps N] [--epochs E] [--run-dir DIR]
                  [--eta 0.99] [--risk cvar|var|cantelli|exact] [--noise known|online] [--mode nullspace|qp]
@@ -6,6 +6,9 @@
     roscom evaluate RUN_DIR [--episodes N] [--seed S]
     roscom plot RUN_DIR [RUN_DIR ...] [--out PNG] [--x epoch|env_steps]
     roscom demo [--total-steps N] [--run-dir runs/demo] [--seed S]
+    roscom verify [--env circle] [--method roscom|atacom] [--risk cvar] [--eta 0.99] [--steps N]
+                  [--policy random|boundary|RUN_DIR] [--noise-law gaussian|student_t3|uniform|bimodal] [--out DIR]
+    roscom codegen FILE.py [--out DIR] [--name NAME] [--example FUNCTION]
 
 Usage errors (an unknown env or algo, a bad value) exit with code 2, a missing or
 already used run folder with 1, an interrupt with 130.
@@ -16,7 +19,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .errors import InvalidParameterError
+from .errors import CodegenError, InvalidParameterError
 from .experiments.config import LAYER_MODES, NOISE_MODES, RISKS, TrainConfig, read_config_file
 from .experiments.training import ALGORITHMS, DEMO_TOTAL_STEPS, ENVIRONMENTS
 
@@ -61,6 +64,34 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--run-dir", type=Path, default=Path("runs/demo"))
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--no-progress", action="store_true")
+
+    v = sub.add_parser("verify", help="count true-constraint violations behind a layer; Clopper-Pearson bounds",
+                       description="Run a task behind a safety layer for N steps and report, per constraint, the "
+                                   "violation rate of the true sampled constraint with a 95% Clopper-Pearson upper "
+                                   "bound, beside the promised 1 - eta. Writes verification.json and .png.")
+    v.add_argument("--env", choices=sorted(ENVIRONMENTS), default="circle")
+    v.add_argument("--method", choices=("roscom", "atacom"), default="roscom")
+    v.add_argument("--risk", choices=RISKS, default="cvar")
+    v.add_argument("--eta", type=float, default=0.99)
+    v.add_argument("--noise", choices=NOISE_MODES, default="known")
+    v.add_argument("--mode", choices=LAYER_MODES, default="nullspace")
+    v.add_argument("--steps", type=int, default=100_000)
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--policy", default="random",
+                   help="'random', 'boundary' (pushes the nearest inequality), or a run folder with model.zip")
+    v.add_argument("--noise-law", default="gaussian", help="the task's noise law (same mean and std)")
+    v.add_argument("--out", type=Path, default=Path("runs/verify"))
+
+    c = sub.add_parser("codegen", help="export a constraint set's C code from a Python file that defines it",
+                       description="FILE.py must define `manifold` (a ConstraintManifold) or `constraints` "
+                                   "(a ConstraintSet, tightened here with --eta/--risk). The file is executed.")
+    c.add_argument("file", type=Path)
+    c.add_argument("--out", type=Path, default=Path("generated"))
+    c.add_argument("--name", default="roscom_manifold")
+    c.add_argument("--eta", type=float, default=0.99)
+    c.add_argument("--risk", choices=RISKS, default="cvar")
+    c.add_argument("--example", default=None, metavar="FUNCTION",
+                   help="also write a standalone controller (main.c, Makefile) calling FUNCTION")
     return parser
 
 
@@ -72,6 +103,53 @@ def _train_config(args) -> TrainConfig:
                  "noise": args.noise, "mode": args.mode, "eval_episodes": args.eval_episodes}
     data.update({k: v for k, v in overrides.items() if v is not None})
     return TrainConfig.from_dict(data)
+
+
+def _verify(args) -> None:
+    from .experiments.training import ENVIRONMENTS, load_run
+    from .verify import verify, write_report
+    from .wrappers import make_safe_env
+
+    import roscom_envs  # noqa: F401  (registers the tasks)
+
+    if args.steps <= 0:
+        raise InvalidParameterError("--steps must be > 0")
+    env = make_safe_env(ENVIRONMENTS[args.env].env_id, method=args.method, risk=args.risk, eta=args.eta,
+                        noise=args.noise, mode=args.mode, env_kwargs={"noise_law": args.noise_law})
+    policy = args.policy
+    if policy not in ("random", "boundary"):
+        # Loading a checkpoint executes code: only from the folder named on the command line.
+        _, policy = load_run(Path(policy))
+    reports = verify(env, policy=policy, steps=args.steps, seed=args.seed)
+    title = f"{args.env} {args.method} {args.risk} eta={args.eta} {args.noise_law} ({args.steps} steps)"
+    print(f"{'constraint':12s} {'kind':10s} {'steps':>8s} {'viol.':>6s} {'rate':>8s} {'upper95':>8s} "
+          f"{'promised':>8s}  kept")
+    for r in reports:
+        print(f"{r.name:12s} {r.kind:10s} {r.steps:8d} {r.violations:6d} {r.rate:8.5f} {r.upper_95:8.5f} "
+              f"{r.promised:8.5f}  {'yes' if r.kept else 'NO'}")
+    print(f"wrote {write_report(reports, args.out, title)}")
+
+
+def _codegen(args) -> None:
+    import runpy
+
+    from .constraints import ConstraintSet
+    from .manifold import ConstraintManifold
+
+    if not args.file.is_file():
+        raise FileNotFoundError(f"no such file: {args.file}")
+    namespace = runpy.run_path(str(args.file))
+    manifold = namespace.get("manifold")
+    if manifold is None and isinstance(namespace.get("constraints"), ConstraintSet):
+        manifold = namespace["constraints"].tighten(eta=args.eta, risk=args.risk)
+    if not isinstance(manifold, ConstraintManifold):
+        raise InvalidParameterError(f"{args.file} defines neither `manifold` (ConstraintManifold) nor "
+                                    "`constraints` (ConstraintSet)")
+    if args.example:
+        manifold.write_c_example(args.out, function=args.example, name=args.name)
+        print(f"wrote {args.out}/{args.name}.c, {args.name}.h, main.c and Makefile (run make there)")
+    else:
+        print(f"wrote {manifold.generate_c(args.out, name=args.name)} and its header")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,12 +186,19 @@ def main(argv: list[str] | None = None) -> int:
             if args.total_steps <= 0:
                 parser.error("--total-steps must be > 0")
             run_demo(args.total_steps, args.run_dir, seed=args.seed, progress=False if args.no_progress else None)
+        elif args.command == "verify":
+            _verify(args)
+        elif args.command == "codegen":
+            _codegen(args)
     except (FileNotFoundError, FileExistsError) as exc:
         print(f"roscom: error: {exc}", file=sys.stderr)
         return 1
     except InvalidParameterError as exc:
         print(f"roscom: error: {exc}", file=sys.stderr)
         return 2
+    except CodegenError as exc:
+        print(f"roscom: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("roscom: interrupted; the run folder keeps the epochs written so far", file=sys.stderr)
         return 130

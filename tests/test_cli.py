@@ -77,3 +77,29 @@ def test_bad_config_file_exits_2(tmp_path, capsys):
 def test_evaluate_missing_run_exits_1(tmp_path, capsys):
     assert main(["evaluate", str(tmp_path / "nothing")]) == 1
     assert "config.json is missing" in capsys.readouterr().err
+
+
+def test_verify_command_writes_its_report(tmp_path, capsys):
+    assert main(["verify", "--steps", "400", "--policy", "boundary", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "floor" in out and "upper95" in out
+    assert (tmp_path / "verification.json").is_file() and (tmp_path / "verification.png").is_file()
+
+
+def test_verify_rejects_an_unknown_noise_law(tmp_path):
+    assert main(["verify", "--steps", "10", "--noise-law", "cauchy", "--out", str(tmp_path)]) == 2
+
+
+def test_codegen_command_exports_c_from_a_python_file(tmp_path):
+    source = tmp_path / "constraints_def.py"
+    source.write_text("import casadi as ca, roscom_opt as ro\n"
+                      "q = ca.SX.sym('q', 2)\n"
+                      "constraints = ro.ConstraintSet(q)\n"
+                      "constraints.add_inequality('floor', -q[1] - 0.5, noise=ro.Gaussian(0, 0.05))\n")
+    out = tmp_path / "c"
+    assert main(["codegen", str(source), "--out", str(out), "--example", "velocity_map"]) == 0
+    assert {"roscom_manifold.c", "roscom_manifold.h", "main.c", "Makefile"} <= {p.name for p in out.iterdir()}
+    empty = tmp_path / "empty.py"
+    empty.write_text("x = 1\n")
+    assert main(["codegen", str(empty), "--out", str(out)]) == 2
+    assert main(["codegen", str(tmp_path / "absent.py")]) == 1
