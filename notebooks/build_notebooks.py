@@ -134,6 +134,34 @@ if subprocess.run(["make", "-s"], cwd=out).returncode == 0:
 ]
 
 
+TRAIN_CIRCLE = [
+    ("md", """# 03 · ROSCOM-PPO against ATACOM-PPO on the circle
+
+A short training of both on `roscom/CircularMotion-v0`, with the paper's Table I
+hyper-parameters, then their learning curves (J and c_avg per epoch).
+`ROSCOM_NB_TRAIN_STEPS` sets the budget per algorithm (the full Table I budget is 25000)."""),
+    ("code", """import os, tempfile, json
+from pathlib import Path
+from IPython.display import Image, display
+from roscom_opt.experiments import TrainConfig, train, plot_runs
+
+STEPS = int(os.environ.get("ROSCOM_NB_TRAIN_STEPS", "10000"))
+root = Path(tempfile.mkdtemp())
+summaries = {}
+for algo in ("roscom-ppo", "atacom-ppo"):
+    config = TrainConfig.for_env("circle", algo=algo, seed=0, total_steps=STEPS, n_steps=min(500, STEPS))
+    summaries[algo] = train(config, root / algo, progress=False, plot=False, log=None).summary"""),
+    ("code", """for algo, s in summaries.items():
+    print(f"{algo:11s} J={s['J']:7.2f}  c_avg={s['c_avg']:.4f}  c_max={s['c_max']:.4f}  violation rate={s['violation_rate']:.3f}")
+png = plot_runs([root / a for a in summaries], root / "comparison.png", title=f"{STEPS} steps per algorithm")
+display(Image(filename=str(png)))"""),
+    ("md", """The cost of a perfect path is not zero: the true radius is `1 + eps` with `std(eps) = 0.05`,
+so even on the nominal circle `E|eps|` is about 0.04 per step. The difference between the two
+methods is in the floor violations: ATACOM follows the noisy measurement onto the floor;
+ROSCOM keeps the CVaR margin."""),
+]
+
+
 def write(name, cells):
     nb = nbf.v4.new_notebook()
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
@@ -144,3 +172,4 @@ def write(name, cells):
 if __name__ == "__main__":
     write("01_safety_bounds.ipynb", SAFETY_BOUNDS)
     write("02_define_your_constraint.ipynb", DEFINE_CONSTRAINT)
+    write("03_train_circle.ipynb", TRAIN_CIRCLE)

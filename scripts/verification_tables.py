@@ -1,0 +1,60 @@
+"""Certification tables for docs/verification.md: `roscom verify` over noise laws, risks and eta.
+
+Each cell is one `verify` run of STEPS steps with the worst-case boundary policy
+(it pushes the inequality nearest its bound along the tangent, with exploration),
+on the circular-motion task behind a ROSCOM layer with known noise.
+
+    python scripts/verification_tables.py [--steps 100000] [--out results/verification]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+GRID = ([("gaussian", risk, eta) for eta in (0.9, 0.99) for risk in ("var", "cvar", "cantelli")]
+        + [(law, risk, 0.99) for law in ("student_t3", "uniform", "bimodal") for risk in ("var", "cvar", "cantelli")])
+
+
+def run_cell(cell, steps: int, seed: int = 0) -> dict:
+    import roscom_envs  # noqa: F401
+    from roscom_opt.verify import verify
+    from roscom_opt.wrappers import make_safe_env
+
+    law, risk, eta = cell
+    env = make_safe_env("roscom/CircularMotion-v0", method="roscom", risk=risk, eta=eta,
+                        env_kwargs={"noise_law": law})
+    reports = verify(env, policy="boundary", steps=steps, seed=seed)
+    return {"law": law, "risk": risk, "eta": eta,
+            "reports": [{**r.__dict__, "kept": r.kept} for r in reports]}
+
+
+def table(results) -> str:
+    lines = ["| noise law | risk | eta | constraint | steps | violations | rate | 95% upper | promised | kept |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for res in results:
+        for r in res["reports"]:
+            lines.append(f"| {res['law']} | {res['risk']} | {res['eta']} | {r['name']} ({r['kind']}) | {r['steps']} | "
+                         f"{r['violations']} | {r['rate']:.5f} | {r['upper_95']:.5f} | {r['promised']:.3f} | "
+                         f"{'yes' if r['kept'] else '**no**'} |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--out", type=Path, default=Path("results/verification"))
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    with ProcessPoolExecutor(args.workers) as pool:
+        results = list(pool.map(run_cell, GRID, [args.steps] * len(GRID)))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "circle.json").write_text(json.dumps(results, indent=2))
+    text = table(results)
+    (args.out / "circle.md").write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
