@@ -3,6 +3,7 @@
     roscom train --env circle --algo roscom-ppo --seed 0 [--total-steps N] [--epochs E] [--run-dir DIR]
                  [--eta 0.99] [--risk cvar|var|cantelli|exact] [--noise known|online] [--mode nullspace|qp]
                  [--eval-episodes K] [--config FILE] [--overwrite] [--no-progress]
+    roscom train --resume RUN_DIR [--no-progress]
     roscom evaluate RUN_DIR [--episodes N] [--seed S]
     roscom plot RUN_DIR [RUN_DIR ...] [--out PNG] [--x epoch|env_steps]
     roscom demo [--total-steps N] [--run-dir runs/demo] [--seed S]
@@ -11,17 +12,19 @@
     roscom codegen FILE.py [--out DIR] [--name NAME] [--example FUNCTION]
 
 Usage errors (an unknown env or algo, a bad value) exit with code 2, a missing or
-already used run folder with 1, an interrupt with 130.
+already used run folder or a checkpoint that cannot be resumed with 1, an interrupt
+with 130 (Ctrl-C) or 143 (SIGTERM).
 """
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
-from .errors import CodegenError, InvalidParameterError
+from .errors import CheckpointError, CodegenError, InvalidParameterError
 from .experiments.config import LAYER_MODES, NOISE_MODES, RISKS, TrainConfig, read_config_file
-from .experiments.training import ALGORITHMS, DEMO_TOTAL_STEPS, ENVIRONMENTS
+from .experiments.training import ALGORITHMS, DEMO_TOTAL_STEPS, ENVIRONMENTS, TrainingInterrupted
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -46,6 +49,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--config", type=Path, default=None, help="a .json/.toml/.yaml config (TrainConfig keys)")
     t.add_argument("--overwrite", action="store_true", help="replace the files of an existing run folder")
     t.add_argument("--no-progress", action="store_true", help="no progress bar (per-epoch lines only)")
+    t.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
+                   help="continue the interrupted run of RUN_DIR from its last checkpoint, with its config.json "
+                        "(loading the checkpoint executes code: resume only run folders you trust)")
 
     e = sub.add_parser("evaluate", help="evaluate a trained run and write evaluation.json")
     e.add_argument("run_dir", type=Path)
@@ -105,6 +111,25 @@ def _train_config(args) -> TrainConfig:
     return TrainConfig.from_dict(data)
 
 
+def _train(args, parser: argparse.ArgumentParser) -> None:
+    from .experiments.training import resume, train
+
+    progress = False if args.no_progress else None
+    if args.resume is not None:
+        # A resumed run keeps the config it started with: options that would change it are refused.
+        given = [f"--{name.replace('_', '-')}" for name, value in vars(args).items()
+                 if name not in ("command", "resume", "no_progress") and value is not None and value is not False]
+        if given:
+            parser.error(f"--resume takes the run's own config.json; drop {', '.join(given)}")
+        resume(args.resume, progress=progress)
+        return
+    try:
+        config = _train_config(args)
+    except InvalidParameterError as exc:
+        parser.error(str(exc))
+    train(config, args.run_dir, progress=progress, overwrite=args.overwrite)
+
+
 def _verify(args) -> None:
     from .experiments.training import ENVIRONMENTS, load_run
     from .verify import verify, write_report
@@ -157,13 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "train":
-            from .experiments.training import train
-
-            try:
-                config = _train_config(args)
-            except InvalidParameterError as exc:
-                parser.error(str(exc))
-            train(config, args.run_dir, progress=False if args.no_progress else None, overwrite=args.overwrite)
+            _train(args, parser)
         elif args.command == "evaluate":
             from .experiments.training import evaluate_run, format_summary
 
@@ -196,12 +215,14 @@ def main(argv: list[str] | None = None) -> int:
     except InvalidParameterError as exc:
         print(f"roscom: error: {exc}", file=sys.stderr)
         return 2
-    except CodegenError as exc:
+    except (CodegenError, CheckpointError) as exc:
         print(f"roscom: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("roscom: interrupted; the run folder keeps the epochs written so far", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, TrainingInterrupted) else signal.SIGINT
+        print(f"roscom: interrupted ({signal.Signals(signum).name}); the run folder keeps the epochs written so "
+              "far and its last checkpoint (continue with: roscom train --resume RUN_DIR)", file=sys.stderr)
+        return 128 + signum
     return 0
 
 

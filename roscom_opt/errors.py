@@ -53,3 +53,8 @@ class UnsafePathError(RoscomError, ValueError):
 
 class InsufficientSamplesError(RoscomError, ValueError):
     """A noise estimate was asked for before it had enough samples and no prior was given."""
+
+
+class CheckpointError(RoscomError, RuntimeError):
+    """A run folder cannot be resumed: its checkpoint is missing, corrupted or truncated, or disagrees
+    with the run's other files."""

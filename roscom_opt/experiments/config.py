@@ -67,6 +67,9 @@ class TrainConfig:
     gae_lambda: float = 0.95
     # run length override
     total_steps: int | None = None
+    # CMDP baselines (cpo, pcpo, ppo-lag): the paper's delta, 25 (5 in Fig. 12)
+    cost_limit: float = 25.0
+    target_kl: float = 0.01       # trust-region size of cpo/pcpo
     # safety layer
     risk: str = "cvar"
     noise: str = "known"
@@ -168,6 +171,10 @@ class TrainConfig:
             raise InvalidParameterError(f"config key 'gae_lambda' must lie in [0, 1], got {self.gae_lambda!r}")
         if not (0.0 < self.clip_range < 1.0):
             raise InvalidParameterError(f"config key 'clip_range' must lie in (0, 1), got {self.clip_range!r}")
+        if not (math.isfinite(self.cost_limit) and self.cost_limit >= 0):
+            raise InvalidParameterError(f"config key 'cost_limit' must be finite and >= 0, got {self.cost_limit!r}")
+        if not (math.isfinite(self.target_kl) and self.target_kl > 0):
+            raise InvalidParameterError(f"config key 'target_kl' must be finite and > 0, got {self.target_kl!r}")
         if not (0.0 < self.eta < 1.0):
             raise InvalidParameterError(f"config key 'eta' must lie in (0, 1), got {self.eta!r}")
         if not self.net_arch or any(int(w) <= 0 for w in self.net_arch):
@@ -231,6 +238,7 @@ _TYPES: dict[str, tuple[str, bool]] = {  # key -> (kind, may be None)
     "total_steps": (_INT, True), "risk": (_STR, False), "noise": (_STR, False), "mode": (_STR, False),
     "eval_episodes": (_INT, False), "epoch_eval_episodes": (_INT, False), "eval_seed": (_INT, True),
     "device": (_STR, False), "torch_threads": (_INT, False), "env_kwargs": (_DICT, False),
+    "cost_limit": (_FLOAT, False), "target_kl": (_FLOAT, False),
 }
 
 

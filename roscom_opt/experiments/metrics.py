@@ -30,12 +30,17 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from ..errors import CheckpointError
+
 #: Columns of ``metrics.csv``, in order.
 EPOCH_COLUMNS = (
     "epoch", "env_steps", "wall_time_s",
     "J", "R", "c_avg", "c_max", "violation_rate", "episode_length", "eval_episodes",
     "train_episodes", "train_R", "train_c_avg", "train_c_max", "train_violation_rate",
 )
+
+#: Columns of ``metrics.csv`` that hold counts; the others are floats.
+INTEGER_COLUMNS = ("epoch", "env_steps", "eval_episodes", "train_episodes")
 
 #: Keys of one evaluation (``summary.json``, ``evaluation.json``).
 EVAL_KEYS = ("J", "R", "c_avg", "c_max", "violation_rate", "episode_length", "episodes", "J_std", "c_avg_std")
@@ -181,15 +186,36 @@ def deterministic_policy(model) -> Callable[[np.ndarray], np.ndarray] | None:
 # -- metrics.csv ------------------------------------------------------------------
 
 class MetricsWriter:
-    """Appends one row per epoch to ``metrics.csv`` and flushes it, so an interrupted run keeps its rows."""
+    """Appends one row per epoch to ``metrics.csv`` and flushes it, so an interrupted run keeps its rows.
 
-    def __init__(self, path: str | Path, columns: Sequence[str] = EPOCH_COLUMNS):
+    ``append=True`` continues an existing file (no header); :meth:`resume` is how a resumed run gets there.
+    """
+
+    def __init__(self, path: str | Path, columns: Sequence[str] = EPOCH_COLUMNS, *, append: bool = False):
         self.path = Path(path)
         self.columns = tuple(columns)
-        self._file = open(self.path, "w", newline="")
+        self._file = open(self.path, "a" if append else "w", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=self.columns, extrasaction="ignore")
-        self._writer.writeheader()
-        self._flush()
+        if not append:
+            self._writer.writeheader()
+            self._flush()
+
+    @classmethod
+    def resume(cls, path: str | Path, epoch: int,
+               columns: Sequence[str] = EPOCH_COLUMNS) -> tuple["MetricsWriter", list[dict]]:
+        """Continue ``metrics.csv`` after ``epoch``: drop the rows newer than it (their epoch's update
+        was lost) and a torn last line, then append from there. Returns the writer and the kept rows.
+
+        The file is checked before anything is cut (:class:`CheckpointError` naming it if it does not
+        hold every epoch ``1..epoch``), so a refused resume leaves it as it was.
+        """
+        path = Path(path)
+        rows, end = rows_through_epoch(path, epoch, columns)
+        with open(path, "r+b") as f:
+            # One truncate: a kill during it leaves either the old or the cut file, both resumable.
+            f.truncate(end)
+            os.fsync(f.fileno())
+        return cls(path, columns, append=True), rows
 
     def write(self, row: dict) -> None:
         self._writer.writerow({k: _fmt(row.get(k)) for k in self.columns})
@@ -208,6 +234,52 @@ class MetricsWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def rows_through_epoch(path: str | Path, epoch: int,
+                       columns: Sequence[str] = EPOCH_COLUMNS) -> tuple[list[dict], int]:
+    """The rows of epochs ``1..epoch`` of a ``metrics.csv`` (parsed, see :func:`parse_row`) and the byte
+    offset where the rest of the file starts.
+
+    Only lines that end in a newline count: a process killed mid-write leaves at most a torn last
+    line, and that line always belongs to an epoch after the checkpoint (a row is fsync'd before the
+    update whose checkpoint follows it).
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"cannot read {path}: {exc}") from exc
+    lines = data.splitlines(keepends=True)
+    if not lines or next(csv.reader([lines[0].decode()])) != list(columns):
+        raise CheckpointError(f"{path} does not start with the header {','.join(columns)}")
+    rows, end = [], len(lines[0])
+    for line in lines[1:]:
+        if not line.endswith(b"\n"):
+            break
+        row = parse_row(next(csv.reader([line.decode()])), columns, path)
+        if row["epoch"] > epoch:
+            break
+        rows.append(row)
+        end += len(line)
+    found = [row["epoch"] for row in rows]
+    if found != list(range(1, epoch + 1)):
+        raise CheckpointError(f"{path} should hold one row for each epoch 1..{epoch} (the checkpoint's), "
+                              f"found epochs {found}")
+    return rows, end
+
+
+def parse_row(cells: Sequence[str], columns: Sequence[str], path: Path) -> dict:
+    """One ``metrics.csv`` line as numbers, leaving out empty cells, as the row was before writing."""
+    if len(cells) != len(columns):
+        raise CheckpointError(f"{path}: a row has {len(cells)} cells, the header {len(columns)}: {cells}")
+    try:
+        row = {k: int(v) if k in INTEGER_COLUMNS else float(v) for k, v in zip(columns, cells) if v != ""}
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: unreadable row {cells}: {exc}") from exc
+    if "epoch" not in row:
+        raise CheckpointError(f"{path}: a row has no epoch: {cells}")
+    return row
 
 
 def _fmt(value):
@@ -235,6 +307,11 @@ class EpochMetricsCallback(BaseCallback):
 
     ``_on_rollout_end`` runs before the PPO update of that rollout, so the row of epoch ``k``
     evaluates the policy that collected rollout ``k`` (after ``k - 1`` updates).
+
+    :meth:`state` and :meth:`restore` carry the epoch counter, the training clock and the finished
+    training episodes across a checkpoint, so that a resumed run numbers its rows on and its summary
+    pools all of its training episodes. An episode still running at the checkpoint is not carried:
+    the resumed run starts a fresh one.
     """
 
     def __init__(self, writer: MetricsWriter, make_eval_env: Callable, gamma: float, eval_episodes: int,
@@ -252,9 +329,25 @@ class EpochMetricsCallback(BaseCallback):
         self.epoch = 0
         self.rows: list[dict] = []
         self.start = time.perf_counter()
+        self._elapsed_before = 0.0  # training time of the sessions before a resume
         self._current: dict[int, tuple[list, list, list]] = {}
         self._finished: list[dict] = []
         self.train_episodes: list[dict] = []
+
+    def state(self) -> dict:
+        """What a checkpoint keeps of this callback (JSON-serialisable)."""
+        return {"epoch": self.epoch, "wall_time_s": self.elapsed(), "train_episodes": list(self.train_episodes)}
+
+    def restore(self, state: dict, rows: Sequence[dict]) -> None:
+        """Continue from a checkpoint's :meth:`state` and the ``metrics.csv`` rows it covers."""
+        self.epoch = int(state["epoch"])
+        self._elapsed_before = float(state["wall_time_s"])
+        self.train_episodes = [dict(e) for e in state["train_episodes"]]
+        self.rows = list(rows)
+
+    def elapsed(self) -> float:
+        """Training time in seconds, summed over this run's sessions."""
+        return self._elapsed_before + time.perf_counter() - self.start
 
     def _on_training_start(self) -> None:
         self.start = time.perf_counter()
@@ -290,7 +383,7 @@ class EpochMetricsCallback(BaseCallback):
         row.update({"train_episodes": train["episodes"], "train_R": train["R"], "train_c_avg": train["c_avg"],
                     "train_c_max": train["c_max"], "train_violation_rate": train["violation_rate"]})
         self._finished = []
-        row["wall_time_s"] = time.perf_counter() - self.start
+        row["wall_time_s"] = self.elapsed()
         self.writer.write(row)
         self.rows.append(row)
         for key in ("J", "c_avg", "violation_rate"):

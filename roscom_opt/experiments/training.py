@@ -18,8 +18,15 @@ to [-1, 1] so that PPO's unit-variance Gaussian policy is well scaled, as the sa
 wrappers' action spaces already are.
 
 A run folder (default ``runs/<env>/<algo>/seed<k>/``) receives ``config.json``,
-``metrics.csv`` (one row per epoch, flushed as it goes), ``model.zip`` (written
-atomically), ``summary.json`` and ``learning_curve.png``.
+``metrics.csv`` (one row per epoch, fsync'd as it goes), ``checkpoint.zip`` and
+``checkpoint.json`` (the model after every epoch's PPO update, replaced atomically),
+``model.zip`` (written atomically), ``summary.json`` and ``learning_curve.png``.
+A run stopped by Ctrl-C, SIGTERM or a kill continues with :func:`resume`
+(``roscom train --resume RUN_DIR``).
+
+Loading ``model.zip`` or ``checkpoint.zip`` unpickles it, which executes code:
+:func:`load_run` and :func:`resume` load only from the run folder they are handed,
+never from a path read out of a file.
 """
 from __future__ import annotations
 
@@ -27,10 +34,13 @@ import importlib.util
 import json
 import math
 import os
+import signal
 import sys
 import tempfile
+import threading
 import time
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -38,11 +48,16 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from ..errors import InvalidParameterError
+from stable_baselines3.common.callbacks import BaseCallback
+
+from ..errors import CheckpointError, InvalidParameterError
 from .config import TrainConfig
 from .metrics import EVAL_KEYS, EpochMetricsCallback, MetricsWriter, aggregate, evaluate_model, inequality_names
 
-ARTIFACTS = ("model.zip", "metrics.csv", "summary.json", "config.json", "learning_curve.png", "evaluation.json")
+CHECKPOINT = "checkpoint.zip"
+CHECKPOINT_INFO = "checkpoint.json"
+ARTIFACTS = ("model.zip", "metrics.csv", "summary.json", "config.json", "learning_curve.png", "evaluation.json",
+             CHECKPOINT, CHECKPOINT_INFO)
 
 
 # -- environments ---------------------------------------------------------------------
@@ -209,10 +224,14 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, progress: b
 
     ``progress``: SB3's progress bar (None: when tqdm and rich are importable). Each epoch also
     logs one line through ``log`` (None: silent). ``overwrite``: replace an existing run's files.
-    An interrupt (Ctrl-C) keeps the rows written so far, saves the model reached and writes a
-    summary with ``"status": "interrupted"`` before re-raising.
+
+    After every epoch's PPO update the model is checkpointed (``checkpoint.zip``, then
+    ``checkpoint.json`` naming its epoch); :func:`resume` continues from there. An interrupt
+    (Ctrl-C, or SIGTERM while ``train`` runs in the main thread) keeps the rows and the checkpoint
+    written so far, saves the model reached to ``model.zip`` and writes a summary with
+    ``"status": "interrupted"`` before re-raising (SIGTERM as :class:`TrainingInterrupted`).
     """
-    spec = env_spec(config.env)
+    env_spec(config.env)
     algo = algorithm_spec(config.algo)
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(config)
     existing = [name for name in ARTIFACTS if (run_dir / name).exists()]
@@ -220,34 +239,112 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, progress: b
         raise FileExistsError(f"{run_dir} already holds a run ({', '.join(existing)}); "
                               f"pass overwrite=True (--overwrite) or choose another run folder")
 
-    import torch
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    torch.set_num_threads(config.torch_threads)
-    started = time.perf_counter()
+    started = _start_clock(config)
     # Build everything before touching the run folder: a task that cannot be built leaves no trace.
-    train_env = algo.make_env(config)
-    violation_names = spec.violation_names if spec.violation_names is not None else inequality_names(train_env)
-    vec_env = DummyVecEnv([lambda: Monitor(train_env)])
-    model = algo.make_model(vec_env, config)
+    session = _open_session(config)
+    model = algo.make_model(session.vec_env, config)
     run_dir.mkdir(parents=True, exist_ok=True)
     for name in existing:
         (run_dir / name).unlink()
     write_json(run_dir / "config.json", config.to_dict())
-    if progress is None:
-        progress = progress_bar_available()
     if log is not None:
         log(f"training {config.algo} on {config.env} (seed {config.seed}): {config.n_rollouts} epochs x "
             f"{config.n_steps} steps -> {run_dir}")
+    writer = MetricsWriter(run_dir / "metrics.csv")
+    return _learn(config, run_dir, model, session, writer, None, started, progress, plot, log)
+
+
+def resume(run_dir: str | Path, *, progress: bool | None = None, plot: bool = True,
+           log: Callable[[str], None] | None = _log_stdout) -> TrainResult:
+    """Continue the interrupted run of ``run_dir`` from its last checkpoint, up to its total steps.
+
+    Reads ``config.json``, loads ``checkpoint.zip`` (the model after the last complete epoch and
+    the epoch counter, training clock and finished training episodes of that moment), drops the
+    ``metrics.csv`` rows newer than that epoch (their PPO update was lost), appends to it, and
+    trains on with ``num_timesteps`` and the epoch counter continuing. The summary and plot are
+    written as for a fresh run; ``summary["resumed_from_epochs"]`` lists where it was resumed.
+
+    Not restored, so a resumed run is not bit-identical to an uninterrupted one: the environment's
+    state (the episode running at the checkpoint is dropped, a fresh one starts), the random
+    streams (reseeded with ``seed + epoch``, so resuming one checkpoint twice gives the same run),
+    an online noise estimator's samples (``noise="online"`` starts from its prior again), and the
+    work done after the checkpoint.
+
+    Raises :class:`~roscom_opt.errors.CheckpointError` naming the file when ``checkpoint.zip`` is
+    missing, corrupted or truncated, or ``metrics.csv`` does not hold the checkpoint's epochs;
+    the folder is left unchanged then. ``FileExistsError`` if the run has already completed.
+
+    Security: ``checkpoint.zip`` is unpickled by SB3, which executes code. Resume only run folders
+    you trust; the file is always ``run_dir/checkpoint.zip`` of the folder passed here.
+    """
+    run_dir = Path(run_dir)
+    config = read_run_config(run_dir)
+    _refuse_completed(run_dir)
+    started = _start_clock(config)
+    model, state = load_checkpoint(run_dir, config)
+    session = _open_session(config)
+    model.set_env(session.vec_env)
+    model.set_random_seed(config.seed + state["epoch"])
+    # Last, once everything else has loaded: this cuts the rows the checkpoint does not cover.
+    writer, rows = MetricsWriter.resume(run_dir / "metrics.csv", state["epoch"])
+    if log is not None:
+        log(f"resuming {config.algo} on {config.env} (seed {config.seed}) at epoch {state['epoch']}/"
+            f"{config.n_rollouts} ({state['env_steps']} steps) -> {run_dir}")
+    return _learn(config, run_dir, model, session, writer, (state, rows), started, progress, plot, log)
+
+
+def _start_clock(config: TrainConfig) -> float:
+    import torch
+
+    torch.set_num_threads(config.torch_threads)
+    return time.perf_counter()
+
+
+@dataclass
+class _Session:
+    """What one training process builds: the env the agent acts in (vectorised for SB3) and the
+    constraints whose violation its steps are judged by."""
+
+    vec_env: Any
+    violation_names: tuple[str, ...] | None
+
+
+def _open_session(config: TrainConfig) -> _Session:
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    spec = env_spec(config.env)
+    train_env = algorithm_spec(config.algo).make_env(config)
+    names = spec.violation_names if spec.violation_names is not None else inequality_names(train_env)
+    return _Session(DummyVecEnv([lambda: Monitor(train_env)]), names)
+
+
+def _learn(config: TrainConfig, run_dir: Path, model, session: _Session, writer: MetricsWriter,
+           resumed: tuple[dict, list[dict]] | None, started: float, progress: bool | None, plot: bool,
+           log: Callable[[str], None] | None) -> TrainResult:
+    """``model.learn`` up to the config's total steps with the metrics and checkpoint callbacks, then
+    the final evaluation, summary and plot; the interrupted or failed summary if it does not get there."""
+    algo = algorithm_spec(config.algo)
+    callback = EpochMetricsCallback(writer, lambda: algo.make_env(config), config.gamma,
+                                    config.epoch_eval_episodes, config.evaluation_seed, session.violation_names,
+                                    config.n_rollouts, log=log)
+    resumed_from: list[int] = []
+    previous_time = 0.0  # seconds spent on this run before the checkpoint resumed from
+    if resumed is not None:
+        state, rows = resumed
+        callback.restore(state, rows)
+        resumed_from = [*state["resumed_from_epochs"], state["epoch"]]
+        previous_time = state["wall_time_s"]
+    checkpoints = CheckpointCallback(run_dir, callback, resumed_from)
+    if progress is None:
+        progress = progress_bar_available()
 
     status = "completed"
-    with MetricsWriter(run_dir / "metrics.csv") as writer:
-        callback = EpochMetricsCallback(writer, lambda: algo.make_env(config), config.gamma,
-                                        config.epoch_eval_episodes, config.evaluation_seed, violation_names,
-                                        config.n_rollouts, log=log)
+    with writer, _sigterm_as_interrupt():
         try:
-            model.learn(total_timesteps=config.total_timesteps, callback=callback, progress_bar=bool(progress))
+            model.learn(total_timesteps=config.total_timesteps - model.num_timesteps,
+                        callback=[callback, checkpoints], progress_bar=bool(progress),
+                        reset_num_timesteps=resumed is None)
         except KeyboardInterrupt:
             status = "interrupted"
             raise
@@ -255,22 +352,24 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, progress: b
             status = f"failed: {type(exc).__name__}: {exc}"
             raise
         finally:
-            train_time = time.perf_counter() - started
+            train_time = previous_time + time.perf_counter() - started
             save_model_atomic(model, run_dir / "model.zip")
-            vec_env.close()
+            session.vec_env.close()
             summary: dict[str, Any] = {
                 "status": status, "env": config.env, "algo": config.algo, "seed": config.seed,
                 "epochs": callback.epoch, "env_steps": int(model.num_timesteps), "train_time_s": train_time,
+                "resumed_from_epochs": resumed_from,
             }
             if status != "completed":
+                summary["checkpoint_epoch"] = checkpoints.epoch
                 summary["wall_time_s"] = train_time
                 write_json(run_dir / "summary.json", summary)
 
-    final = evaluate_config(model, config, config.eval_episodes, violation_names=violation_names)
+        final = evaluate_config(model, config, config.eval_episodes, violation_names=session.violation_names)
     train_all = aggregate(callback.train_episodes)
     summary.update(final)
     summary.update({f"train_{k}": train_all[k] for k in ("c_avg", "c_max", "violation_rate", "R", "episodes")})
-    summary["wall_time_s"] = time.perf_counter() - started
+    summary["wall_time_s"] = previous_time + time.perf_counter() - started
     summary["eval_seed"] = config.evaluation_seed
     summary["versions"] = _versions()
     write_json(run_dir / "summary.json", summary)
@@ -281,6 +380,154 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, progress: b
     if log is not None:
         log(format_summary(summary))
     return TrainResult(run_dir, summary, callback.rows, model)
+
+
+# -- checkpoints ------------------------------------------------------------------------
+
+_STATE_ATTRIBUTE = "_roscom_checkpoint"  # set on the model only while checkpoint.zip is written
+_STATE_KEYS = {"epoch", "env_steps", "wall_time_s", "train_episodes", "resumed_from_epochs"}
+
+
+class CheckpointCallback(BaseCallback):
+    """After every PPO update, ``checkpoint.zip`` then ``checkpoint.json`` in the run folder.
+
+    A rollout starts right after the previous rollout's update, so ``_on_rollout_start`` (past the
+    first) and ``_on_training_end`` see the model of a complete epoch. The metrics callback's
+    :meth:`~EpochMetricsCallback.state` travels inside the zip, so the model and the state it
+    resumes with cannot come from different epochs; ``checkpoint.json`` only tells people and
+    scripts which epoch the zip holds.
+    """
+
+    def __init__(self, run_dir: Path, metrics: EpochMetricsCallback, resumed_from_epochs: list[int]):
+        super().__init__(verbose=0)
+        self.run_dir = run_dir
+        self.metrics = metrics
+        self.resumed_from_epochs = resumed_from_epochs
+        self.epoch = metrics.epoch  # of the checkpoint on disk (a resumed run starts from one)
+
+    def _on_rollout_start(self) -> None:
+        self._checkpoint()
+
+    def _on_training_end(self) -> None:
+        self._checkpoint()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _checkpoint(self) -> None:
+        if self.metrics.epoch == self.epoch:  # first rollout, or nothing new since the last checkpoint
+            return
+        state = {**self.metrics.state(), "env_steps": int(self.model.num_timesteps),
+                 "resumed_from_epochs": self.resumed_from_epochs}
+        write_checkpoint(self.model, self.run_dir, state)
+        self.epoch = self.metrics.epoch
+
+
+def write_checkpoint(model, run_dir: Path, state: dict) -> None:
+    """``checkpoint.zip`` (the model with ``state`` inside), then ``checkpoint.json``, each atomically.
+
+    A kill between the two leaves the zip one epoch ahead of the json; :func:`load_checkpoint`
+    trusts the zip.
+    """
+    setattr(model, _STATE_ATTRIBUTE, state)
+    try:
+        save_model_atomic(model, run_dir / CHECKPOINT)
+    finally:
+        delattr(model, _STATE_ATTRIBUTE)
+    write_json(run_dir / CHECKPOINT_INFO, {"file": CHECKPOINT, "epoch": state["epoch"],
+                                           "env_steps": state["env_steps"], "wall_time_s": state["wall_time_s"]})
+
+
+def load_checkpoint(run_dir: str | Path, config: TrainConfig) -> tuple[Any, dict]:
+    """``(model, state)`` of ``run_dir/checkpoint.zip``; :class:`CheckpointError` naming the file if
+    it is missing, unreadable, or not a checkpoint of this run.
+
+    Loading unpickles the file, which executes code: only call this on run folders you trust.
+    """
+    run_dir = Path(run_dir)
+    path = run_dir / CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(f"{run_dir} has no {CHECKPOINT} to resume from (a run writes one after its "
+                              f"first epoch); train it afresh instead")
+    try:
+        model = algorithm_spec(config.algo).load_model(path, config)
+    except Exception as exc:  # SB3 reports a damaged zip as any of several errors
+        raise CheckpointError(f"{path} cannot be loaded, it is corrupted or truncated "
+                              f"({type(exc).__name__}: {exc}); the run folder was left as it was") from exc
+    state = model.__dict__.pop(_STATE_ATTRIBUTE, None)
+    if not isinstance(state, dict) or not _STATE_KEYS <= state.keys():
+        raise CheckpointError(f"{path} holds a model but no resume state: it was not written by roscom's train")
+    if state["env_steps"] != model.num_timesteps:
+        raise CheckpointError(f"{path} is inconsistent: its state says {state['env_steps']} env steps, "
+                              f"its model {model.num_timesteps}")
+    _check_info(run_dir / CHECKPOINT_INFO, state)
+    return model, state
+
+
+def _check_info(path: Path, state: dict) -> None:
+    """``checkpoint.json`` is written after the zip, so it may lag one epoch but never lead."""
+    try:
+        info = json.loads(path.read_text())
+    except FileNotFoundError:
+        return  # killed between the first zip and its json: the zip is complete
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"{path} cannot be read: {exc}") from exc
+    if not isinstance(info, dict) or not isinstance(info.get("epoch"), int):
+        raise CheckpointError(f"{path} does not name the epoch of {CHECKPOINT}: {info!r}")
+    if info["epoch"] > state["epoch"]:
+        raise CheckpointError(f"{path} says epoch {info['epoch']}, but {CHECKPOINT} holds the older epoch "
+                              f"{state['epoch']}: one of them was replaced by hand")
+
+
+def read_run_config(run_dir: str | Path) -> TrainConfig:
+    """The :class:`TrainConfig` of a run folder's ``config.json``."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a run folder: config.json is missing")
+    return TrainConfig.from_file(path)
+
+
+def _refuse_completed(run_dir: Path) -> None:
+    path = run_dir / "summary.json"
+    try:
+        status = json.loads(path.read_text()).get("status")
+    except (OSError, ValueError, AttributeError):
+        return  # no summary (killed) or an unreadable one: the checkpoint decides
+    if status == "completed":
+        raise FileExistsError(f"{run_dir} holds a completed run ({path}); there is nothing to resume")
+
+
+# -- signals ----------------------------------------------------------------------------
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """A termination signal (SIGTERM) stopping training the way Ctrl-C does; ``signum`` says which."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"received {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+@contextmanager
+def _sigterm_as_interrupt():
+    """While the block runs, SIGTERM (what schedulers and ``kill`` send) raises
+    :class:`TrainingInterrupted`, so training stops as gracefully as on Ctrl-C; the previous handler
+    is restored afterwards, and at once on the first SIGTERM, so that a second one acts as it would
+    have without us (by default: end the process now)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # Python lets only the main thread install signal handlers
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+    restore = signal.SIG_DFL if previous is None else previous  # None: installed outside Python
+
+    def stop(signum, frame):
+        signal.signal(signal.SIGTERM, restore)
+        raise TrainingInterrupted(signum)
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, restore)
 
 
 def evaluate_config(model, config: TrainConfig, episodes: int, seed: int | None = None,
@@ -302,7 +549,8 @@ def evaluate_config(model, config: TrainConfig, episodes: int, seed: int | None 
 
 
 def load_run(run_dir: str | Path):
-    """``(config, model)`` of a finished run folder."""
+    """``(config, model)`` of a finished run folder. Loading ``model.zip`` unpickles it, which
+    executes code: only load run folders you trust."""
     run_dir = Path(run_dir)
     for name in ("config.json", "model.zip"):
         if not (run_dir / name).is_file():
@@ -396,6 +644,7 @@ def save_model_atomic(model, path: str | Path) -> Path:
     os.close(fd)
     try:
         model.save(tmp)
+        _fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -412,12 +661,23 @@ def write_json(path: str | Path, data: dict) -> Path:
         with os.fdopen(fd, "w") as f:
             json.dump(_finite(data), f, indent=2, sort_keys=False)
             f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
     return path
+
+
+def _fsync(path: str) -> None:
+    """Put the file's bytes on disk before it replaces another: a crash then leaves old or new, not empty."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _finite(value):
@@ -443,7 +703,9 @@ def _versions() -> dict[str, str]:
 
 
 __all__ = [
-    "ALGORITHMS", "ENVIRONMENTS", "AlgorithmSpec", "EnvSpec", "TrainResult", "DEMO_TOTAL_STEPS", "EVAL_KEYS",
-    "algorithm_spec", "default_run_dir", "env_spec", "evaluate_config", "evaluate_run", "load_run", "make_task",
-    "register_algorithm", "run_demo", "save_model_atomic", "train", "write_json",
+    "ALGORITHMS", "CHECKPOINT", "CHECKPOINT_INFO", "ENVIRONMENTS", "AlgorithmSpec", "CheckpointCallback",
+    "CheckpointError", "EnvSpec", "TrainResult", "TrainingInterrupted", "DEMO_TOTAL_STEPS", "EVAL_KEYS",
+    "algorithm_spec", "default_run_dir", "env_spec", "evaluate_config", "evaluate_run", "load_checkpoint",
+    "load_run", "make_task", "read_run_config", "register_algorithm", "resume", "run_demo", "save_model_atomic",
+    "train", "write_checkpoint", "write_json",
 ]
