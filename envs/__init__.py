@@ -12,4 +12,5 @@ register(
 register(
     id="roscom/AirHockeyHit-v0",
     entry_point="roscom_envs.air_hockey:AirHockeyHitEnv",
+    max_episode_steps=500,
 )

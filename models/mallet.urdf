@@ -9,10 +9,10 @@
   kinematics reads the very same joints. The mount frame is the iiwa's
   lbr_iiwa_link_7 frame, whose flange face lies 0.045 m along z.
 
-  The striking disk is tilted 30 degrees about the rod: with the disk flat on
-  the table the rod leans forward, which moves the wrist back and up and
-  extends the iiwa's reach along the table by about 0.2 m (the air-hockey
-  challenge's striker leans for the same reason).
+  The striking disk is tilted 30 degrees about the rod, so with the disk flat
+  on the table the rod leans 30 degrees. Leaning forward it moves the wrist
+  back and up, which extends the iiwa's reach along the table by about 0.2 m
+  (the air-hockey challenge's striker leans for the same reason).
 
   "mallet_tip" is the bottom centre of the disk, its z axis pointing out of
   the bottom face: the point whose height the table constraints and the cost

@@ -58,3 +58,7 @@ class InsufficientSamplesError(RoscomError, ValueError):
 class CheckpointError(RoscomError, RuntimeError):
     """A run folder cannot be resumed: its checkpoint is missing, corrupted or truncated, or disagrees
     with the run's other files."""
+
+
+class KinematicsError(RoscomError, ValueError):
+    """A URDF or a chain request is unusable: missing file, unknown link, unsupported joint."""

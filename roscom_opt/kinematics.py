@@ -16,13 +16,12 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .errors import KinematicsError
+
 MOVABLE_TYPES = ("revolute", "continuous", "prismatic")
 SUPPORTED_TYPES = MOVABLE_TYPES + ("fixed",)
 TOOL_FRAME = "tool"
 
-
-class KinematicsError(ValueError):
-    """A URDF or a chain request is unusable: missing file, unknown link, unsupported joint."""
 
 
 @dataclass(frozen=True)
@@ -131,28 +130,31 @@ class UrdfChain:
             raise KinematicsError(
                 f"{self.source}: link {link_name!r} is not on the chain {self.base_link!r} -> "
                 f"{self.link_names[-1]!r}; frames are {', '.join(self.frame_names)}")
-        pose = ca.SX(self.base_transform)
         if link_name == self.base_link:
-            return pose
+            return ca.SX(self.base_transform)
+        # Constant transforms (the base, origins, fixed joints) are multiplied in numpy and
+        # enter the expression once per movable joint, which keeps the graph small.
+        pose, constant = ca.SX.eye(4), self.base_transform
         i = 0
         for joint in self.joints:
-            pose = ca.mtimes(pose, ca.DM(joint.origin))
+            constant = constant @ joint.origin
             if joint.is_movable:
-                pose = ca.mtimes(pose, joint.motion(q_sym[i]))
+                pose = ca.mtimes(pose, ca.mtimes(ca.DM(constant), joint.motion(q_sym[i])))
+                constant = np.eye(4)
                 i += 1
             if joint.child == link_name:
-                return pose
-        return ca.mtimes(pose, ca.DM(self.tool_offset))
+                return ca.mtimes(pose, ca.DM(constant))
+        return ca.mtimes(pose, ca.DM(constant @ self.tool_offset))
 
     def frame_position(self, q_sym, link_name: str) -> ca.SX:
         """World position of ``link_name``'s origin as a 3-vector expression of ``q_sym``."""
         return self.frame_pose(q_sym, link_name)[:3, 3]
 
     def _check_q(self, q_sym) -> ca.SX:
-        if not isinstance(q_sym, (ca.SX, ca.MX)) or q_sym.shape != (self.n_joints, 1):
+        if not isinstance(q_sym, ca.SX) or q_sym.shape != (self.n_joints, 1):
             shape = getattr(q_sym, "shape", type(q_sym).__name__)
             raise KinematicsError(
-                f"{self.source}: q_sym must be a casadi column of {self.n_joints} joints "
+                f"{self.source}: q_sym must be a casadi.SX column of {self.n_joints} joints "
                 f"({', '.join(self.joint_names)}), got {shape}")
         return q_sym
 
