@@ -162,6 +162,49 @@ ROSCOM keeps the CVaR margin."""),
 ]
 
 
+AIR_HOCKEY = [
+    ("md", """# 04 · The air-hockey task
+
+A KUKA iiwa with a mallet must hit a puck towards the opponent's goal while the mallet stays
+in a band on a table whose height is only known through a noisy sensor (Eq. 31 of the paper).
+This notebook lists the task's constraints and their tightened bounds, then renders a short
+rollout behind the ROSCOM layer. `ROSCOM_NB_STEPS` sets the rollout length."""),
+    ("code", """import os
+import numpy as np
+import matplotlib.pyplot as plt
+import roscom_envs  # registers the tasks
+from roscom_opt.wrappers import make_safe_env
+
+STEPS = int(os.environ.get("ROSCOM_NB_STEPS", "200"))
+env = make_safe_env("roscom/AirHockeyHit-v0", method="roscom", risk="cvar", env_kwargs={"render_mode": "rgb_array"})
+m = env.layer.manifold
+print(f"{m.nq} joints, {m.n_rows} constraint rows, tangent space of dimension {env.layer.action_dim}")
+for name, (lo, hi) in m.bounds.items():
+    print(f"  {name:28s} [{lo:+.5f}, {hi:+.5f}]")"""),
+    ("md", "## A rollout with random tangent-space actions"),
+    ("code", """obs, info = env.reset(seed=0)
+frames, heights, costs = [], [], []
+for t in range(STEPS):
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    heights.append(info["constraints"]["mallet_height"])
+    costs.append(info["cost"])
+    if t % max(STEPS // 4, 1) == 0:
+        frames.append(env.render())
+    if terminated or truncated:
+        break
+fig, axes = plt.subplots(1, len(frames), figsize=(4 * len(frames), 3))
+for ax, frame in zip(np.atleast_1d(axes), frames):
+    ax.imshow(frame); ax.axis("off")
+print(f"mean cost {np.mean(costs):.2e}, mallet height band value in [{min(heights):+.4f}, {max(heights):+.4f}]")"""),
+    ("code", """plt.figure(figsize=(6, 2.5))
+plt.plot(heights, label="mallet height - (true table + band centre)")
+for edge in m.bounds["mallet_height"]:
+    plt.axhline(edge, color="r", lw=0.8)
+plt.xlabel("step"); plt.ylabel("m"); plt.legend(fontsize=7)
+env.close()"""),
+]
+
+
 def write(name, cells):
     nb = nbf.v4.new_notebook()
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
@@ -173,3 +216,4 @@ if __name__ == "__main__":
     write("01_safety_bounds.ipynb", SAFETY_BOUNDS)
     write("02_define_your_constraint.ipynb", DEFINE_CONSTRAINT)
     write("03_train_circle.ipynb", TRAIN_CIRCLE)
+    write("04_air_hockey.ipynb", AIR_HOCKEY)
