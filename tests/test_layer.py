@@ -116,6 +116,8 @@ def test_bad_actions_and_states_raise_typed_errors():
         layer.command([0.0], [-1.0, 0.0, 0.0])
     with pytest.raises(StateError, match="q contains NaN"):
         layer.command([0.0], [np.inf, 0.0])
+    with pytest.raises(StateError, match="dq contains NaN"):
+        ro.SafetyLayer(m, DT, level="acceleration").reset(np.array([-1.0, 0.0]), np.array([np.nan, 0.0]))
     with pytest.raises(InvalidParameterError, match="level"):
         ro.SafetyLayer(m, DT, level="jerk")
     with pytest.raises(InvalidParameterError, match="dt"):
@@ -123,6 +125,16 @@ def test_bad_actions_and_states_raise_typed_errors():
     acc = ro.SafetyLayer(m, DT, level="acceleration")
     with pytest.raises(StateError, match="dq is required"):
         acc.reset(np.array([-1.0, 0.0]))
+
+
+def test_nan_measurement_is_named():
+    m = arm_set().tighten(0.99, "cvar")
+    layer = ro.SafetyLayer(m, DT, velocity_limit=1.0)
+    layer.reset(ARM_Q0, None, ARM_X0, ARM_P0)
+    with pytest.raises(StateError, match="p contains NaN"):
+        layer.command(np.zeros(3), ARM_Q0, None, ARM_X0, None, np.array([np.nan]))
+    with pytest.raises(StateError, match="x must have 2"):
+        layer.command(np.zeros(3), ARM_Q0, None, np.zeros(3), None, ARM_P0)
 
 
 def test_rank_deficient_jacobian_is_reported_not_nan():
