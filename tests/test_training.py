@@ -145,7 +145,7 @@ def test_registry_and_bare_task_rescaled():
     assert np.allclose(bare.action_space.low, -1) and np.allclose(bare.action_space.high, 1)
     assert np.allclose(make_task(c).action_space.high, 10.0)  # native accelerations
     with pytest.raises(InvalidParameterError, match="unknown algo"):
-        train(TrainConfig(algo="cpo"), run_dir="unused", log=None)
+        train(TrainConfig(algo="no-such-algo"), run_dir="unused", log=None)
 
 
 # -- training end to end ------------------------------------------------------------------
