@@ -164,6 +164,20 @@ def interleaved(calls: dict, n: int, prepare=None) -> dict:
     return {name: t / 1e3 for name, t in times.items()}
 
 
+def percall(fn, n: int = 2000, warmup: int = 50) -> dict:
+    """Per-call times of ``fn()`` in microseconds: a median of single calls resists the load of a
+    shared machine (a preempted call lands in the tail), where a mean over a loop does not."""
+    clock = time.perf_counter_ns
+    for _ in range(warmup):
+        fn()
+    t = np.empty(n)
+    for i in range(n):
+        t0 = clock()
+        fn()
+        t[i] = clock() - t0
+    return stats(t / 1e3)
+
+
 def fmt(name: str, s: dict, extra: str = "") -> str:
     return f"{name:34s} median {s['median_us']:9.2f} us   p99 {s['p99_us']:9.2f} us {extra}"
 

@@ -6,6 +6,9 @@
     roscom train --resume RUN_DIR [--no-progress]
     roscom evaluate RUN_DIR [--episodes N] [--seed S]
     roscom plot RUN_DIR [RUN_DIR ...] [--out PNG] [--x epoch|env_steps]
+    roscom plot SWEEP_DIR [--out DIR]          (a folder with sweep.json: comparisons and bound figures)
+    roscom sweep CONFIG [CONFIG ...] [--out SWEEP_DIR] [--workers N] [--backend local|ray] [--address auto]
+                 [--dry-run] [--no-plot] [--export DIR]
     roscom demo [--total-steps N] [--run-dir runs/demo] [--seed S]
     roscom verify [--env circle] [--method roscom|atacom] [--risk cvar] [--eta 0.99] [--steps N]
                   [--policy random|boundary|RUN_DIR] [--noise-law gaussian|student_t3|uniform|bimodal] [--out DIR]
@@ -58,11 +61,35 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, default=None, help="default: the run's eval_episodes")
     e.add_argument("--seed", type=int, default=None, help="default: the run's evaluation seed")
 
-    p = sub.add_parser("plot", help="draw J and c_avg learning curves of one or several runs")
+    p = sub.add_parser("plot", help="draw J and c_avg learning curves of one or several runs, or of a sweep",
+                       description="Learning curves of run folders; given one sweep folder (with sweep.json), "
+                                   "one figure per comparison of its config (mean and 95% Student-t band over "
+                                   "seeds) and the safety-bound figures, into SWEEP_DIR/plots/.")
     p.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
     p.add_argument("--out", type=Path, default=None, help="PNG path (default learning_curves.png, or "
-                                                            "RUN_DIR/learning_curve.png for a single run)")
+                                                            "RUN_DIR/learning_curve.png for a single run); "
+                                                            "for a sweep: the folder (default SWEEP_DIR/plots)")
     p.add_argument("--x", choices=("epoch", "env_steps"), default="epoch")
+
+    w = sub.add_parser("sweep", help="train a grid of algorithms x tasks x seeds from a sweep config",
+                       description="Train every run of the grid of CONFIG (.toml/.yaml/.json: algorithms, tasks, "
+                                   "seeds, [train] overrides, comparisons) into SWEEP_DIR/<env>/<algo>/seed<k>/. "
+                                   "Several configs merge into one grid (shared runs train once). A restarted "
+                                   "sweep skips completed runs and resumes the others from their checkpoints; "
+                                   "SWEEP_DIR/sweep.json lists the grid and each run's status.")
+    w.add_argument("configs", type=Path, nargs="+", metavar="CONFIG")
+    w.add_argument("--out", type=Path, default=None, metavar="SWEEP_DIR",
+                   help="sweep folder (default: the config's sweep_dir, else runs/sweeps/<name>)")
+    w.add_argument("--workers", type=int, default=None, help="parallel runs (default os.cpu_count())")
+    w.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local process pool, or Ray tasks (pip install 'roscom-opt[distributed]')")
+    w.add_argument("--address", default=None, help="Ray cluster to join, e.g. auto after `ray start --head` "
+                                                   "(default: start a local Ray with --workers CPUs)")
+    w.add_argument("--dry-run", action="store_true", help="print the grid and what would run, train nothing")
+    w.add_argument("--no-plot", action="store_true", help="do not draw SWEEP_DIR/plots when the sweep ends")
+    w.add_argument("--export", type=Path, default=None, metavar="DIR",
+                   help="then copy the small outputs (each run's metrics.csv, summary.json, config.json; "
+                        "sweep.json; plots/) to DIR, e.g. results/<name>")
 
     d = sub.add_parser("demo", help="train ROSCOM-PPO and ATACOM-PPO on the circle and compare them")
     d.add_argument("--total-steps", type=int, default=DEMO_TOTAL_STEPS,
@@ -130,6 +157,43 @@ def _train(args, parser: argparse.ArgumentParser) -> None:
     train(config, args.run_dir, progress=progress, overwrite=args.overwrite)
 
 
+def _sweep(args, parser: argparse.ArgumentParser) -> int:
+    from .experiments.sweep import SweepInterrupted, default_sweep_dir, load_sweep, plan_sweep, run_sweep
+
+    if args.workers is not None and args.workers <= 0:
+        parser.error("--workers must be > 0")
+    if args.address is not None and args.backend != "ray":
+        parser.error("--address is for --backend ray")
+    spec = load_sweep(args.configs)
+    sweep_dir = args.out if args.out is not None else default_sweep_dir(spec)
+    if args.dry_run:
+        plan = plan_sweep(spec, sweep_dir)
+        for run, state in plan:
+            print(f"{run.key:<34} {state}")
+        print(f"{len(plan)} runs -> {sweep_dir}; comparisons: {spec.comparisons}")
+        return 0
+    try:
+        result = run_sweep(spec, sweep_dir, backend=args.backend, workers=args.workers, address=args.address)
+    except SweepInterrupted as exc:
+        print(f"roscom: sweep interrupted ({signal.Signals(exc.signum).name}); the stopped runs keep their "
+              f"checkpoints: run the same command again to resume them", file=sys.stderr)
+        return 128 + exc.signum
+    if not args.no_plot and any(r["status"] == "completed" for r in result.runs):
+        from .experiments.plots import plot_sweep
+
+        paths = plot_sweep(sweep_dir)
+        print(f"wrote {len(paths)} figures to {paths[0].parent}" if paths else "no figures drawn")
+    if args.export is not None:
+        from .experiments.sweep import export_sweep
+
+        print(f"copied {len(export_sweep(sweep_dir, args.export))} files to {args.export}")
+    if not result.ok:
+        print(f"roscom: error: {sum(r['status'] != 'completed' for r in result.runs)} run(s) did not complete; "
+              f"see {sweep_dir / 'sweep.json'} and their train.log", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _verify(args) -> None:
     from .experiments.training import ENVIRONMENTS, load_run
     from .verify import verify, write_report
@@ -191,6 +255,11 @@ def main(argv: list[str] | None = None) -> int:
             result = evaluate_run(args.run_dir, episodes=args.episodes, seed=args.seed)
             print(format_summary(result))
             print(f"wrote {args.run_dir / 'evaluation.json'}")
+        elif args.command == "plot" and len(args.run_dirs) == 1 and (args.run_dirs[0] / "sweep.json").is_file():
+            from .experiments.plots import plot_sweep
+
+            for path in plot_sweep(args.run_dirs[0], args.out):
+                print(f"wrote {path}")
         elif args.command == "plot":
             from .experiments.plots import plot_runs
 
@@ -205,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.total_steps <= 0:
                 parser.error("--total-steps must be > 0")
             run_demo(args.total_steps, args.run_dir, seed=args.seed, progress=False if args.no_progress else None)
+        elif args.command == "sweep":
+            return _sweep(args, parser)
         elif args.command == "verify":
             _verify(args)
         elif args.command == "codegen":

@@ -55,12 +55,15 @@ class SafetyLayer:
     compiled: ``True`` compiles the Functions to C (raises without a compiler), ``False`` keeps the
         interpreted CasADi path, ``"auto"`` compiles when a compiler exists and warns otherwise.
     qp_solver, qp_gamma, qp_fallback: QP mode backend, inequality decay rate, and what a failed
-        solve returns: the null-space command, a stop, or a :class:`QPSolverError`.
+        solve returns: the null-space command, a stop, or a :class:`QPSolverError`. The default
+        backend is DAQP (persistent, warm-started): on the 7-joint arm's QPs it was 5.2x faster
+        than persistent OSQP at 1e-9 and more accurate (``BENCHMARKS.md``); ``"osqp"``, the
+        design card's choice, and any qpsolvers backend remain available.
     """
 
     def __init__(self, manifold: ConstraintManifold, dt: float, level: str = "velocity", mode: str = "nullspace",
                  K_c: float = 10.0, K_v: float = 20.0, velocity_limit=None, acceleration_limit=None,
-                 action_scale=None, compiled="auto", qp_solver: str = "osqp", qp_gamma: float | None = None,
+                 action_scale=None, compiled="auto", qp_solver: str = "daqp", qp_gamma: float | None = None,
                  qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9):
         if not isinstance(manifold, ConstraintManifold):
             raise InvalidParameterError(f"manifold must be a ConstraintManifold (from ConstraintSet.tighten), got {type(manifold).__name__}")

@@ -10,17 +10,22 @@ Backends:
   and the polished solution is checked against its own residuals before it is
   trusted.
 - ``"daqp"``: a persistent DAQP workspace (``daqp.Model``), called directly, not
-  through qpsolvers: set up once on the first solve, then each step updates the
+  through qpsolvers: set up on the first solve, then each step updates the
   numbers in place and the dual active-set method starts from the previous
   step's active set (a warm start). Exact up to round-off at these sizes, and
-  about ten times faster than OSQP at 1e-9 on the 7-joint arm
+  several times faster than OSQP at 1e-9 on the 7-joint arm's QPs
   (``benchmarks/qp_projection.py``, ``BENCHMARKS.md``).
 - any other backend qpsolvers knows (``"quadprog"``, ``"proxqp"``, ...), through
   ``qpsolvers.solve_problem``, which builds a problem per call;
   ``"qpsolvers:NAME"`` forces that path for any backend (``"qpsolvers:daqp"``).
+
+Every backend sees the data in one preallocated two-sided layout, box first:
+``lower <= [I; A_eq; A_in] u <= upper``, which is DAQP's own and, with the
+identity block, OSQP's; the residual check reads the same buffers.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,8 +36,8 @@ from .errors import InvalidParameterError, QPSolverError
 # DAQP's exit flags (https://darnstrom.github.io/daqp/parameters).
 _DAQP_STATUS = {1: "solved", 2: "solved (soft constraints)", -1: "primal infeasible", -2: "cycling",
                 -3: "unbounded", -4: "iteration limit", -5: "nonconvex", -6: "overdetermined initial active set"}
-_DAQP_INF = 1e30
 _QPSOLVERS_PREFIX = "qpsolvers:"
+_max_reduce = np.maximum.reduce  # NaN-propagating, without ndarray.max's Python wrapper
 
 
 @dataclass
@@ -56,26 +61,23 @@ class ProjectionQP:
         self.tolerance = float(tolerance)
         self.max_iter = int(max_iter)
         self._q = np.empty(n)
-        self._l = np.empty(self.m + n)
-        self._u = np.empty(self.m + n)
-        self._A = np.empty((self.m, n))
+        # lower <= D u <= upper, D = [I; A_eq; A_in]: the box first, then the rows.
+        self._D = np.zeros((n + self.m, n))
+        self._D[:n] = np.eye(n)
+        self._A = self._D[n:]  # the rows, a C-contiguous view
+        self._lower = np.empty(n + self.m)
+        self._upper = np.empty(n + self.m)
+        self._lower[n + n_eq:] = -np.inf
+        self._Du = np.empty(n + self.m)
+        self._gap = np.empty(2 * (n + self.m))  # [D u - upper; lower - D u]
+        self._gap_hi, self._gap_lo = self._gap[:n + self.m], self._gap[n + self.m:]
         self._x = np.zeros(n)
-        # Every constraint as one inequality block G x <= h (equalities twice, the box as +-I), so
-        # that the residual is one product and one max: [A_eq; -A_eq; A_in; I; -I].
-        ne, m = n_eq, self.m
-        self._G = np.zeros((2 * ne + n_in + 2 * n, n))
-        self._G[2 * ne + n_in:2 * ne + n_in + n] = np.eye(n)
-        self._G[2 * ne + n_in + n:] = -np.eye(n)
-        self._h = np.empty(self._G.shape[0])
-        self._Gx = np.empty(self._G.shape[0])
         self._backend = solver
         if solver == "osqp":
             self._setup_osqp(max_iter)
         elif solver == "daqp" and self._daqp_model_available():
             self._daqp = None  # set up on the first solve, with real data
-            self._daqp_bu = np.empty(n + m)
-            self._daqp_bl = np.empty(n + m)
-            self._daqp_sense = np.zeros(n + m, dtype=np.intc)
+            self._daqp_sense = np.zeros(n + self.m, dtype=np.intc)
             self._daqp_sense[n:n + n_eq] = 5  # equality rows
         else:
             import qpsolvers
@@ -97,49 +99,42 @@ class ProjectionQP:
     def _setup_osqp(self, max_iter: int) -> None:
         import osqp
         n, m = self.n, self.m
-        # Dense rows for the linearised constraints, then the identity for the box.
-        # CSC data for column j: the m dense entries, then the 1 of the box row.
-        indices = np.concatenate([np.r_[np.arange(m), m + j] for j in range(n)]).astype(np.int64)
+        # Constraint matrix [I; A], CSC: column j holds the 1 of its box row j, then the m dense entries.
+        indices = np.concatenate([np.r_[j, n + np.arange(m)] for j in range(n)]).astype(np.int64)
         indptr = np.arange(0, (m + 1) * (n + 1), m + 1, dtype=np.int64)
         self._Ax = np.ones(n * (m + 1))
-        self._Ax_dense = self._Ax.reshape(n, m + 1)[:, :m]
-        A = sp.csc_matrix((self._Ax.copy(), indices, indptr), shape=(m + n, n))
+        self._Ax_dense = self._Ax.reshape(n, m + 1)[:, 1:]
+        A = sp.csc_matrix((self._Ax.copy(), indices, indptr), shape=(n + m, n))
         self._osqp = osqp.OSQP()
         self._osqp.setup(sp.identity(n, format="csc"), np.zeros(n), A, -np.ones(m + n), np.ones(m + n),
                          verbose=False, eps_abs=self.tolerance, eps_rel=self.tolerance, polishing=True,
                          warm_starting=True, max_iter=max_iter, adaptive_rho=True)
 
     def solve(self, u_ref, A_eq, b_eq, A_in, b_in, lo, hi) -> QPResult:
-        n_eq, m, n = self.n_eq, self.m, self.n
-        np.negative(u_ref, out=self._q)
-        self._A[:n_eq] = A_eq
-        self._A[n_eq:] = A_in
-        self._l[:n_eq] = b_eq
-        self._u[:n_eq] = b_eq
-        self._l[n_eq:m] = -np.inf
-        self._u[n_eq:m] = b_in
-        self._l[m:] = lo
-        self._u[m:] = hi
-        G, h, k = self._G, self._h, 2 * n_eq + self.n_in
-        G[:n_eq] = A_eq
-        np.negative(A_eq, out=G[n_eq:2 * n_eq])
-        G[2 * n_eq:k] = A_in
-        h[:n_eq] = b_eq
-        np.negative(b_eq, out=h[n_eq:2 * n_eq])
-        h[2 * n_eq:k] = b_in
-        h[k:k + n] = hi
-        np.negative(lo, out=h[k + n:])
+        # Every numpy call costs about a microsecond at these sizes, so the hot path makes few.
+        n, ne = self.n, self.n_eq
+        A, lower, upper = self._A, self._lower, self._upper
+        A[ne:] = A_in
+        lower[:n] = lo
+        upper[:n] = hi
+        upper[n + ne:] = b_in
+        if ne:
+            A[:ne] = A_eq
+            lower[n:n + ne] = b_eq
+            upper[n:n + ne] = b_eq
         if self._residual(u_ref) <= self.tolerance:
             # A feasible reference is its own projection: exact, and no solver call.
             self._x[:] = u_ref
             return QPResult(self._x, True, "reference feasible", 0.0)
-        if self._backend == "osqp":
-            x, status = self._solve_osqp()
-        elif self._backend == "daqp":
+        np.negative(u_ref, out=self._q)
+        if self._backend == "daqp":
             x, status = self._solve_daqp()
+        elif self._backend == "osqp":
+            x, status = self._solve_osqp()
         else:
             x, status = self._solve_qpsolvers()
-        if x is None or not np.all(np.isfinite(x)):
+        # x . x is inf or NaN exactly when some entry is (one cheap call, and no 0 * inf warning in D x).
+        if x is None or not math.isfinite(np.dot(x, x)):
             return QPResult(self._x, False, status, np.inf)
         residual = self._residual(x)
         self._x[:] = x
@@ -147,17 +142,16 @@ class ProjectionQP:
         return QPResult(self._x, ok, status if ok else f"{status} (residual {residual:.2e})", residual)
 
     def _residual(self, x) -> float:
-        """The largest constraint violation of ``x`` (0 when feasible): ``max(G x - h, 0)``."""
-        Gx = self._Gx
-        if Gx.size == 0:
-            return 0.0
-        np.dot(self._G, x, out=Gx)
-        Gx -= self._h
-        return max(float(Gx.max()), 0.0)
+        """The largest constraint violation of a finite ``x`` (0 when feasible)."""
+        Du = self._Du
+        np.dot(self._D, x, out=Du)
+        np.subtract(Du, self._upper, out=self._gap_hi)
+        np.subtract(self._lower, Du, out=self._gap_lo)
+        return max(float(_max_reduce(self._gap)), 0.0) if self._gap.size else 0.0
 
     def _solve_osqp(self):
         self._Ax_dense[...] = self._A.T
-        self._osqp.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
+        self._osqp.update(q=self._q, l=self._lower, u=self._upper, Ax=self._Ax)
         res = self._osqp.solve(raise_error=False)
         status = res.info.status
         if res.info.status_val not in (1, 2):  # solved, solved inaccurate
@@ -167,45 +161,39 @@ class ProjectionQP:
     def _solve_daqp(self):
         """One warm-started solve of the persistent DAQP workspace.
 
-        DAQP orders simple bounds first: ``blower <= [u; A u] <= bupper``, the
-        equality rows flagged in ``sense``. A failed solve discards the
-        workspace, so that the next one starts cold rather than from its state.
+        DAQP's layout is this class's: ``blower <= [u; A u] <= bupper`` (infinite
+        bounds are its "no bound"), the equality rows flagged in ``sense``. A failed
+        solve discards the workspace, so that the next one starts cold rather than
+        from that state.
         """
-        n, m = self.n, self.m
-        bu, bl = self._daqp_bu, self._daqp_bl
-        bu[:n] = self._u[m:]
-        bl[:n] = self._l[m:]
-        bu[n:] = self._u[:m]
-        bl[n:] = self._l[:m]
-        np.clip(bu, -_DAQP_INF, _DAQP_INF, out=bu)
-        np.clip(bl, -_DAQP_INF, _DAQP_INF, out=bl)
         if self._daqp is None:
             import daqp
             model = daqp.Model()
-            flag, _ = model.setup(np.eye(n), self._q, self._A, bu, bl, self._daqp_sense)
+            flag, _ = model.setup(np.eye(self.n), self._q, self._A, self._upper, self._lower, self._daqp_sense)
             if flag < 0:
                 return None, f"daqp setup failed ({_DAQP_STATUS.get(flag, flag)})"
             model.settings = {"primal_tol": self.tolerance, "iter_limit": self.max_iter}
             self._daqp = model
         else:
             # An empty A cannot be updated (daqp indexes its first row); a box-only QP has none.
-            flag = self._daqp.update(f=self._q, A=self._A if m else None, bupper=bu, blower=bl)
+            flag = self._daqp.update(f=self._q, A=self._A if self.m else None, bupper=self._upper,
+                                     blower=self._lower)
             if flag < 0:
                 self._daqp = None
                 return None, f"daqp update failed ({_DAQP_STATUS.get(flag, flag)})"
         x, _, flag, _ = self._daqp.solve()
-        status = _DAQP_STATUS.get(flag, f"daqp exit flag {flag}")
         if flag <= 0:
             self._daqp = None
-            return None, status
-        return x, status
+            return None, _DAQP_STATUS.get(flag, f"daqp exit flag {flag}")
+        return x, _DAQP_STATUS.get(flag, "solved")
 
     def _solve_qpsolvers(self):
         import qpsolvers
-        n_eq, m = self.n_eq, self.m
+        n, ne = self.n, self.n_eq
+        A, lower, upper = self._A, self._lower, self._upper
         problem = qpsolvers.Problem(
-            np.eye(self.n), self._q, self._A[n_eq:] if self.n_in else None, self._u[n_eq:m] if self.n_in else None,
-            self._A[:n_eq] if n_eq else None, self._l[:n_eq] if n_eq else None, self._l[m:], self._u[m:])
+            np.eye(n), self._q, A[ne:] if self.n_in else None, upper[n + ne:] if self.n_in else None,
+            A[:ne] if ne else None, lower[n:n + ne] if ne else None, lower[:n], upper[:n])
         try:
             sol = qpsolvers.solve_problem(problem, solver=self._qpsolvers_name)
         except Exception as exc:  # backends raise their own types on bad problems

@@ -119,12 +119,13 @@ class SafeActionWrapper(gym.Wrapper):
 
     def _fault(self, st) -> str | None:
         """A non-finite state, or joint speeds beyond ``fault_speed_factor`` times the limit."""
-        for key in ("q", "dq", "x", "dx"):
-            if not np.all(np.isfinite(st[key])):
-                return f"non-finite {key} from the simulator"
-        limit = self.layer.velocity_limit * self.fault_speed_factor
-        if np.any(np.abs(st["dq"]) > limit):
-            return f"joint speed {np.max(np.abs(st['dq'])):.3g} beyond {self.fault_speed_factor:g}x the limit"
+        # One sum per array: NaN and inf propagate through it, and it is cheaper than isfinite().all().
+        if not np.isfinite(st["q"].sum() + st["dq"].sum() + st["x"].sum() + st["dx"].sum()):
+            bad = next(key for key in ("q", "dq", "x", "dx") if not np.all(np.isfinite(st[key])))
+            return f"non-finite {bad} from the simulator"
+        speed = np.max(np.abs(st["dq"]) / self.layer.velocity_limit)
+        if speed > self.fault_speed_factor:
+            return f"joint speed at {speed:.3g}x its limit, beyond {self.fault_speed_factor:g}x"
         return None
 
     def _observe_noise(self, st) -> None:
