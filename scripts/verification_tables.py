@@ -2,9 +2,9 @@
 
 Each cell is one `verify` run of STEPS steps with the worst-case boundary policy
 (it pushes the inequality nearest its bound along the tangent, with exploration),
-on the circular-motion task behind a ROSCOM layer with known noise.
+on a task behind a ROSCOM layer with known noise.
 
-    python scripts/verification_tables.py [--steps 100000] [--out results/verification]
+    python scripts/verification_tables.py [--task circle|air_hockey] [--steps 100000] [--out results/verification]
 """
 from __future__ import annotations
 
@@ -13,18 +13,22 @@ import json
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+TASKS = {"circle": "roscom/CircularMotion-v0", "air_hockey": "roscom/AirHockeyHit-v0"}
 GRID = ([("gaussian", risk, eta) for eta in (0.9, 0.99) for risk in ("var", "cvar", "cantelli")]
         + [(law, risk, 0.99) for law in ("student_t3", "uniform", "bimodal") for risk in ("var", "cvar", "cantelli")])
 
 
-def run_cell(cell, steps: int, seed: int = 0) -> dict:
+AIR_HOCKEY_GRID = [("gaussian", risk, eta) for eta in (0.9, 0.99) for risk in ("var", "cvar")]
+
+
+def run_cell(cell, steps: int, task: str = "circle", seed: int = 0) -> dict:
     import roscom_envs  # noqa: F401
     from roscom_opt.verify import verify
     from roscom_opt.wrappers import make_safe_env
 
     law, risk, eta = cell
-    env = make_safe_env("roscom/CircularMotion-v0", method="roscom", risk=risk, eta=eta,
-                        env_kwargs={"noise_law": law})
+    env = make_safe_env(TASKS[task], method="roscom", risk=risk, eta=eta,
+                        env_kwargs={"noise_law": law} if task == "circle" else {})
     reports = verify(env, policy="boundary", steps=steps, seed=seed)
     return {"law": law, "risk": risk, "eta": eta,
             "reports": [{**r.__dict__, "kept": r.kept} for r in reports]}
@@ -46,13 +50,15 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--out", type=Path, default=Path("results/verification"))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--task", choices=sorted(TASKS), default="circle")
     args = ap.parse_args(argv)
+    grid = GRID if args.task == "circle" else AIR_HOCKEY_GRID
     with ProcessPoolExecutor(args.workers) as pool:
-        results = list(pool.map(run_cell, GRID, [args.steps] * len(GRID)))
+        results = list(pool.map(run_cell, grid, [args.steps] * len(grid), [args.task] * len(grid)))
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "circle.json").write_text(json.dumps(results, indent=2))
+    (args.out / f"{args.task}.json").write_text(json.dumps(results, indent=2))
     text = table(results)
-    (args.out / "circle.md").write_text(text + "\n")
+    (args.out / f"{args.task}.md").write_text(text + "\n")
     print(text)
 
 
