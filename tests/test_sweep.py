@@ -1,8 +1,9 @@
 """``roscom sweep`` and ``roscom plot SWEEP_DIR``: the grid, sweep.json, skipping finished runs,
 resuming interrupted ones, the Ray backend, the sweep figures and the config checks.
 
-One smoke sweep (2 algorithms x 2 seeds, 2 epochs of 200 steps, bare-task algorithms so that
-each run takes seconds) is trained once for the module; the tests that change it work on copies.
+One smoke sweep (``configs/smoke.toml``: 2 algorithms x 2 seeds, 2 epochs of 200 steps, bare-task
+algorithms so that each run takes seconds) is trained once for the module; the tests that change it
+work on copies.
 """
 import json
 import shutil
@@ -23,22 +24,7 @@ pytestmark = [
 ]
 
 ROOT = Path(__file__).resolve().parents[1]
-SMOKE = """
-name = "smoke"
-algorithms = ["ppo", "ppo-lag"]
-tasks = ["circle"]
-seeds = [0, 1]
-comparisons = [["ppo", "ppo-lag"]]
-
-[train]
-total_steps = 400
-n_steps = 200
-batch_size = 50
-ppo_epochs = 2
-eval_episodes = 1
-epoch_eval_episodes = 1
-env_kwargs = { max_episode_steps = 100 }
-"""
+SMOKE = (ROOT / "configs" / "smoke.toml").read_text()  # 2 algorithms x 2 seeds, 2 epochs of 200 steps
 RUNS = [f"circle/{a}/seed{s}" for a in ("ppo", "ppo-lag") for s in (0, 1)]
 RUN_FILES = {"config.json", "metrics.csv", "checkpoint.zip", "checkpoint.json", "model.zip", "summary.json",
              "learning_curve.png", "train.log"}
@@ -85,6 +71,7 @@ def test_rerun_skips_the_finished_runs_without_retraining(smoke, tmp_path):
     assert after == before
     record = read_sweep(sweep_dir)
     assert {r["action"] for r in record["runs"]} == {"skipped"} and record["counts"] == {"completed": 4}
+    assert [h["counts"] for h in record["history"]] == [{"completed": 4}]  # the first invocation
 
 
 def test_interrupted_runs_are_resumed(smoke, tmp_path):
@@ -170,6 +157,18 @@ def test_plot_sweep_writes_the_comparisons_and_the_bound_figures(smoke, tmp_path
     rows = table["comparisons"][0]["rows"]
     assert rows["ppo"]["n"] == 2 and rows["ppo-lag"]["n"] == 2
     assert "± " in (out / "final.md").read_text()
+
+
+def test_export_copies_the_small_outputs_only(smoke, tmp_path):
+    from roscom_opt.experiments.sweep import export_sweep
+
+    _, sweep_dir = smoke
+    written = export_sweep(sweep_dir, tmp_path / "results")
+    names = {p.name for p in written}
+    assert {"metrics.csv", "summary.json", "config.json", "sweep.json"} <= names
+    assert not names & {"model.zip", "checkpoint.zip", "checkpoint.json", "train.log"}
+    assert len([p for p in written if p.name == "metrics.csv"]) == 4
+    assert read_sweep(tmp_path / "results")["counts"] == {"completed": 4}
 
 
 def test_t_interval_is_the_student_t_interval():

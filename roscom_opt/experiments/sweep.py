@@ -419,6 +419,12 @@ class _Book:
                       "run_dir": str(r.run_dir(".")), "status": "pending"} for r in spec.runs],
         }
         self.by_key = {r["key"]: r for r in self.data["runs"]}
+        try:  # earlier invocations on this folder (a restarted sweep): when and how they ended
+            old = json.loads((sweep_dir / SWEEP_FILE).read_text())
+            self.data["history"] = [*old.get("history", []), {k: old.get(k) for k in (
+                "name", "backend", "workers", "started", "finished", "wall_time_s", "counts")}]
+        except (OSError, ValueError, AttributeError):
+            self.data["history"] = []
 
     def update(self, key: str, **values) -> None:
         self.by_key[key].update(values)
@@ -577,8 +583,9 @@ def _run_local(jobs, book: _Book, workers: int, address, log) -> None:
                                initializer=_init_worker)
     futures = {}
     done = 0
+    stopper = _StopOnSigterm()
     try:
-        with _StopOnSigterm() as stopper:
+        with stopper:
             for run, run_dir in jobs:
                 futures[pool.submit(run_one, run.config, run_dir)] = run
                 book.by_key[run.key]["status"] = "queued"
@@ -674,8 +681,9 @@ def _run_ray(jobs, book: _Book, workers: int, address: str | None, log) -> None:
     remote = ray.remote(num_cpus=1, max_retries=0)(run_one)
     refs = {}
     done = 0
+    stopper = _StopOnSigterm()
     try:
-        with _StopOnSigterm() as stopper:
+        with stopper:
             for run, run_dir in jobs:
                 refs[remote.remote(run.config, str(Path(run_dir).resolve()))] = run
                 book.by_key[run.key]["status"] = "queued"
