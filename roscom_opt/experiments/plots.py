@@ -24,6 +24,18 @@ import numpy as np
 from .metrics import read_metrics
 
 
+
+def _save(fig, out: str | Path) -> Path:
+    """Lay out, write ``out`` (creating its folder) and free the figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
 def _run_info(run_dir: Path) -> dict:
     path = run_dir / "config.json"
     return json.loads(path.read_text()) if path.is_file() else {}
@@ -117,12 +129,7 @@ def plot_runs(run_dirs: Sequence[str | Path], out: str | Path, x: str = "epoch",
             top.set_xlabel("env steps")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 # -- sweeps: comparisons with Student-t bands, and the safety-bound figures -------------------
@@ -209,12 +216,7 @@ def plot_comparison(groups: dict[str, Sequence[str | Path]], out: str | Path, ti
             top.set_xlabel("env steps")
     fig.suptitle((title + "\n" if title else "") + f"mean over seeds, band: {confidence:.0%} Student-t interval",
                  fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 BOUND_MEASURES = ("var", "cvar", "cantelli")
@@ -261,12 +263,7 @@ def plot_bounds(out: str | Path, kind: str = "inequality", std: float = 0.05, me
     head = ("Inequality g(q) + eps <= 0 with P >= eta becomes g(q) <= b (Figs. 2-3)" if kind == "inequality"
             else "Equality |f(q) + eps| <= 0 band: lo <= f(q) <= hi (Figs. 4-5)")
     fig.suptitle(f"{head} {fixed}", fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def plot_circle_bands(out: str | Path, std: float = 0.05, mean: float = 0.0, eta: float = 0.99,
@@ -307,12 +304,7 @@ def plot_circle_bands(out: str | Path, std: float = 0.05, mean: float = 0.0, eta
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper right")
     ax.set_title(f"Safety bounds on the stochastic circle (Fig. 6): eta = {eta}, sigma = {std}", fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def sweep_groups(sweep_dir: str | Path, completed_only: bool = True) -> dict[tuple[str, str], list[Path]]:
