@@ -4,6 +4,6 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # shellcheck disable=SC1091
-source "$ROOT/scripts/setup_env.sh"
+source "$ROOT/scripts/setup_env.sh" ""  # no extras; an explicit argument keeps ours from leaking in
 cd "$ROOT"
 roscom demo "$@"
