@@ -637,37 +637,36 @@ def format_comparison(comparison: dict[str, Any]) -> str:
 
 # -- files ------------------------------------------------------------------------------
 
-def save_model_atomic(model, path: str | Path) -> Path:
-    """``model.save`` to a temporary file in the same folder, then ``os.replace`` onto ``path``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".zip")
+@contextmanager
+def _atomic_target(path: Path, suffix: str):
+    """A temporary file beside ``path``: on success it is synced and replaces ``path``; on failure it goes."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=suffix)
     os.close(fd)
     try:
-        model.save(tmp)
+        yield tmp
         _fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def save_model_atomic(model, path: str | Path) -> Path:
+    """``model.save`` to a temporary file in the same folder, then ``os.replace`` onto ``path``."""
+    path = Path(path)
+    with _atomic_target(path, ".zip") as tmp:
+        model.save(tmp)
     return path
 
 
 def write_json(path: str | Path, data: dict) -> Path:
     """Write JSON atomically; non-finite floats become null."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as f:
+    with _atomic_target(path, ".json") as tmp:
+        with open(tmp, "w") as f:
             json.dump(_finite(data), f, indent=2, sort_keys=False)
             f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
