@@ -30,6 +30,17 @@ def arm_set():
     return cs
 
 
+class FixedNormals:
+    """Stands in for a task's np_random: every draw returns the same standard normals."""
+
+    def __init__(self, z):
+        self.z = np.asarray(z, dtype=float)
+
+    def standard_normal(self, out):
+        out[...] = self.z
+        return out
+
+
 ARM_Q0 = np.array([1.82504812, -1.69617512, -0.64820888])  # tip at (0.80, 0.30)
 ARM_X0 = np.array([-0.4, 0.6])
 ARM_P0 = np.array([1.2])

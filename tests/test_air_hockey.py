@@ -11,6 +11,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import roscom_envs  # noqa: F401  (registers the ids)
 from roscom_envs import air_hockey as ah
+from conftest import FixedNormals
 from roscom_envs.air_hockey import AirHockeyHitEnv, robot_model
 from roscom_opt.errors import ActionError, InvalidParameterError, StateError
 from roscom_opt.noise import Gaussian
@@ -25,15 +26,6 @@ pytestmark = [
 ]
 
 
-class FixedNormals:
-    """Stands in for env.np_random: every draw returns the same standard normals (true, sensor)."""
-
-    def __init__(self, z):
-        self.z = np.asarray(z, dtype=float)
-
-    def standard_normal(self, out):
-        out[...] = self.z
-        return out
 
 
 def mallet_configuration(xyz, q0=None) -> np.ndarray:

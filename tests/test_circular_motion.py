@@ -11,6 +11,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import roscom_envs  # noqa: F401  (registers the ids)
 from roscom_envs.circular_motion import CircularMotionEnv
 from roscom_opt.errors import ActionError, StateError
+from conftest import FixedNormals
 
 ENV_ID = "roscom/CircularMotion-v0"
 
@@ -21,15 +22,6 @@ pytestmark = [
 ]
 
 
-class FixedNormals:
-    """Stands in for env.np_random: every draw returns the same standard normals."""
-
-    def __init__(self, z):
-        self.z = np.asarray(z, dtype=float)
-
-    def standard_normal(self, out):
-        out[...] = self.z
-        return out
 
 
 def settled(env, q, dq=(0.0, 0.0), seed=0):
