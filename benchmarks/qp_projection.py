@@ -22,7 +22,7 @@ Accuracy is the distance (max norm) to a certified reference: the active set of 
 solution, re-solved as an equality-constrained projection and accepted only if it is primal
 feasible and its multipliers are non-negative (a KKT certificate, to 1e-12); an uncertified
 problem falls back to SLSQP at ftol 1e-15. The KKT residual of every answer is also given
-(``tests/test_qp.py``'s ``_kkt_residual``: stationarity over valid multipliers, by NNLS).
+(``roscom_opt.qp.kkt_residual``: stationarity over valid multipliers, by NNLS).
 
     python benchmarks/qp_projection.py [--steps 3000] [--quick] [--out results/benchmarks/qp_projection.json]
 """
@@ -36,11 +36,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
-from scipy.optimize import minimize, nnls  # noqa: E402
+from scipy.optimize import minimize  # noqa: E402
 
 import roscom_opt as ro  # noqa: E402
 from _common import arm_manifold, circle_manifold, fmt, parser, stats, write_json  # noqa: E402
-from roscom_opt.qp import ProjectionQP  # noqa: E402
+from roscom_opt.qp import ProjectionQP, kkt_residual  # noqa: E402
 
 TARGET_US, TARGET_ERROR = 30.0, 1e-6  # arm QP with the chosen default (BENCHMARKS.md)
 
@@ -74,18 +74,6 @@ def as_inequalities(u_ref, A_eq, b_eq, A_in, b_in, lo, hi):
 def violation(x, A_eq, b_eq, A_in, b_in, lo, hi):
     return float(max(np.abs(A_eq @ x - b_eq).max(initial=0.0), (A_in @ x - b_in).max(initial=0.0),
                      (lo - x).max(initial=0.0), (x - hi).max(initial=0.0)))
-
-
-def kkt_residual(x, u_ref, A_eq, b_eq, A_in, b_in, lo, hi, active_tol=1e-7):
-    """tests/test_qp.py's certificate: the smallest stationarity residual over valid multipliers (NNLS)."""
-    cols = [A_eq.T, -A_eq.T, A_in[np.abs(A_in @ x - b_in) < active_tol].T]
-    eye = np.eye(x.size)
-    cols += [eye[:, np.abs(x - hi) < active_tol], -eye[:, np.abs(x - lo) < active_tol]]
-    M = np.hstack(cols)
-    grad = 2 * (x - u_ref)
-    if M.shape[1] == 0:
-        return float(np.linalg.norm(grad))
-    return float(nnls(M, -grad)[1])
 
 
 def certified_reference(data, guess):

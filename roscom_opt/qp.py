@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.optimize import nnls
 
 from .errors import InvalidParameterError, QPSolverError
 
@@ -199,3 +200,20 @@ class ProjectionQP:
         except Exception as exc:  # backends raise their own types on bad problems
             raise QPSolverError(f"QP backend {self._qpsolvers_name!r} failed: {exc}") from exc
         return (sol.x if sol.found else None), ("solved" if sol.found else "not found")
+
+
+def kkt_residual(x, u_ref, A_eq, b_eq, A_in, b_in, lo, hi, active_tol: float = 1e-7) -> float:
+    """Optimality certificate of a projection: the smallest stationarity residual over valid multipliers.
+
+    ``2 (x - u_ref) + A_eq^T l + A_act^T m + (bound multipliers) = 0`` with ``m >= 0`` on the rows
+    active at ``x``, solved by NNLS; zero (to round-off) exactly when ``x`` is the projection. It is
+    independent of any QP solver, so it can judge them all.
+    """
+    cols = [A_eq.T, -A_eq.T, A_in[np.abs(A_in @ x - b_in) < active_tol].T]
+    eye = np.eye(x.size)
+    cols += [eye[:, np.abs(x - hi) < active_tol], -eye[:, np.abs(x - lo) < active_tol]]
+    M = np.hstack(cols)
+    grad = 2 * (x - u_ref)
+    if M.shape[1] == 0:
+        return float(np.linalg.norm(grad))
+    return float(nnls(M, -grad)[1])

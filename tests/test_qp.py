@@ -2,10 +2,9 @@
 import numpy as np
 import pytest
 import qpsolvers
-from scipy.optimize import nnls
 
 from roscom_opt.errors import InvalidParameterError
-from roscom_opt.qp import ProjectionQP
+from roscom_opt.qp import ProjectionQP, kkt_residual
 
 BACKENDS = ["osqp"] + [s for s in ("daqp", "quadprog") if s in qpsolvers.available_solvers]
 
@@ -20,22 +19,6 @@ def _problem(rng, n=7, n_eq=1, n_in=8):
     return u_ref, A_eq, b_eq, A_in, b_in, lo, hi
 
 
-def _kkt_residual(x, u_ref, A_eq, b_eq, A_in, b_in, lo, hi, active_tol=1e-7):
-    """Optimality certificate: the smallest stationarity residual over valid multipliers (NNLS).
-
-    ``2 (x - u_ref) + A_eq^T l + A_act^T m + bounds = 0`` with ``m >= 0`` on the active rows; a
-    solver-independent check that ``x`` is the projection, not just close to one.
-    """
-    cols = [A_eq.T, -A_eq.T, A_in[np.abs(A_in @ x - b_in) < active_tol].T]
-    eye = np.eye(x.size)
-    cols += [eye[:, np.abs(x - hi) < active_tol], -eye[:, np.abs(x - lo) < active_tol]]
-    M = np.hstack(cols)
-    grad = 2 * (x - u_ref)
-    if M.shape[1] == 0:
-        return float(np.linalg.norm(grad))
-    return float(nnls(M, -grad)[1])
-
-
 @pytest.mark.parametrize("solver", BACKENDS)
 def test_projection_is_feasible_and_optimal(solver):
     rng = np.random.default_rng(0)
@@ -45,7 +28,7 @@ def test_projection_is_feasible_and_optimal(solver):
         res = qp.solve(*data)
         assert res.success, res.status
         assert res.residual <= 1e-8  # primal feasibility
-        assert _kkt_residual(res.u, *data) <= 1e-6
+        assert kkt_residual(res.u, *data) <= 1e-6
 
 
 def test_backends_agree():
