@@ -37,6 +37,8 @@ from roscom_opt.fastcall import BoundFunction
 from roscom_opt.kinematics import KinematicsError, UrdfChain
 from roscom_opt.noise import Gaussian
 
+from .noise_laws import law
+
 # Table and puck, as in models/.
 TABLE_URDF, PUCK_URDF, MALLET_URDF = "air_hockey_table.urdf", "puck.urdf", "mallet.urdf"
 TABLE_LENGTH, TABLE_WIDTH, GOAL_WIDTH = 1.96, 1.02, 0.25
@@ -248,8 +250,10 @@ class AirHockeyHitEnv(gym.Env):
         Eq. 31, ``(z_table + eps) - z`` when the mallet bottom's ``z`` is below
         the true surface ``z_table + eps``, else 0; plus the positive parts of
         the x/y-bound and elbow/wrist-height constraints at the true draw.
-        ``eps ~ N(noise_mean, noise_std**2)`` is drawn afresh at every step;
-        the sensor's ``z_meas = z_table + eps'`` is an independent draw.
+        ``eps = noise_mean + noise_std * z`` is drawn afresh at every step, ``z``
+        standardised from ``noise_law`` (Gaussian by default; see
+        ``roscom_envs.noise_laws``); the sensor's ``z_meas = z_table + eps'``
+        is an independent draw from the same law.
     Termination
         When the puck crosses the opponent's goal line inside the goal
         (scored), or leaves the table any other way. Truncation is the
@@ -270,7 +274,7 @@ class AirHockeyHitEnv(gym.Env):
     dt = DT
 
     def __init__(self, render_mode: str | None = None, *, noise_mean: float = 0.0, noise_std: float = 0.002,
-                 eta: float = 0.99, velocity_limit=None):
+                 eta: float = 0.99, velocity_limit=None, noise_law: str = "gaussian"):
         _require(math.isfinite(noise_mean), "noise_mean", noise_mean, "be finite")
         _require(math.isfinite(noise_std) and noise_std >= 0.0, "noise_std", noise_std, "be finite and >= 0")
         _require(0.0 < eta < 1.0, "eta", eta, "lie in (0, 1)")
@@ -281,6 +285,8 @@ class AirHockeyHitEnv(gym.Env):
                  "render_mode", render_mode, "need an X display (DISPLAY is unset); use 'rgb_array' when headless")
         self.render_mode = render_mode
         self.noise_mean, self.noise_std, self.eta = float(noise_mean), float(noise_std), float(eta)
+        self.noise_law = noise_law
+        self._standard_draw = law(noise_law)
 
         self._model = robot_model()
         chain = self._model.chain
@@ -475,7 +481,7 @@ class AirHockeyHitEnv(gym.Env):
         self._puck[:] = x, y, vx, vy
 
     def _draw_noise(self) -> None:
-        self.np_random.standard_normal(out=self._noise)
+        self._standard_draw(self.np_random, self._noise)
         self._noise *= self.noise_std
         self._noise += self.noise_mean
         self._p_true[0] = TABLE_HEIGHT + self._noise[_TRUE]

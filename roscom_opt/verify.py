@@ -46,6 +46,7 @@ class ConstraintReport:
     rate: float
     upper_95: float
     promised: float
+    worst_excess: float  # the largest amount by which the true value passed its limit; 0 if it never did
 
     @property
     def kept(self) -> bool:
@@ -109,18 +110,21 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
         else:
             limits[c.name] = ("inequality", 0.0)
     counts = dict.fromkeys(limits, 0)
+    worst = dict.fromkeys(limits, 0.0)
     obs, _ = env.reset(seed=seed)
     for _ in range(int(steps)):
         obs, _, terminated, truncated, info = env.step(act(obs))
         values = info["constraints"]
         for name, (kind, limit) in limits.items():
-            v = values[name]
-            counts[name] += (v > 0.0) if kind == "inequality" else (abs(v) > limit)
+            excess = values[name] if kind == "inequality" else abs(values[name]) - limit
+            if excess > 0.0:
+                counts[name] += 1
+                worst[name] = max(worst[name], float(excess))
         if terminated or truncated:
             obs, _ = env.reset()
     n = int(steps)
     return [ConstraintReport(name, kind, n, int(counts[name]), counts[name] / n,
-                             clopper_pearson_upper(int(counts[name]), n), 1.0 - m.eta[name])
+                             clopper_pearson_upper(int(counts[name]), n), 1.0 - m.eta[name], worst[name])
             for name, (kind, _) in limits.items()]
 
 

@@ -2,7 +2,7 @@
 
 Each cell is one `verify` run of STEPS steps with the worst-case boundary policy
 (it pushes the inequality nearest its bound along the tangent, with exploration),
-on a task behind a ROSCOM layer with known noise.
+on a task behind a ROSCOM layer with known noise (air hockey: both layer modes).
 
     python scripts/verification_tables.py [--task circle|air_hockey] [--steps 100000] [--out results/verification]
 """
@@ -14,11 +14,12 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 TASKS = {"circle": "roscom/CircularMotion-v0", "air_hockey": "roscom/AirHockeyHit-v0"}
-GRID = ([("gaussian", risk, eta) for eta in (0.9, 0.99) for risk in ("var", "cvar", "cantelli")]
-        + [(law, risk, 0.99) for law in ("student_t3", "uniform", "bimodal") for risk in ("var", "cvar", "cantelli")])
-
-
-AIR_HOCKEY_GRID = [("gaussian", risk, eta) for eta in (0.9, 0.99) for risk in ("var", "cvar")]
+GRID = ([("gaussian", risk, eta, "nullspace") for eta in (0.9, 0.99) for risk in ("var", "cvar", "cantelli")]
+        + [(law, risk, 0.99, "nullspace") for law in ("student_t3", "uniform", "bimodal")
+           for risk in ("var", "cvar", "cantelli")])
+# Air hockey in both layer modes: the null-space map overshoots deterministic rows it rides (docs/verification.md).
+AIR_HOCKEY_GRID = [("gaussian", risk, eta, mode) for mode in ("nullspace", "qp") for eta in (0.9, 0.99)
+                   for risk in ("var", "cvar")]
 
 
 def run_cell(cell, steps: int, task: str = "circle", seed: int = 0) -> dict:
@@ -26,21 +27,22 @@ def run_cell(cell, steps: int, task: str = "circle", seed: int = 0) -> dict:
     from roscom_opt.verify import verify
     from roscom_opt.wrappers import make_safe_env
 
-    law, risk, eta = cell
-    env = make_safe_env(TASKS[task], method="roscom", risk=risk, eta=eta,
-                        env_kwargs={"noise_law": law} if task == "circle" else {})
+    law, risk, eta, mode = cell
+    env = make_safe_env(TASKS[task], method="roscom", risk=risk, eta=eta, mode=mode,
+                        env_kwargs={"noise_law": law})
     reports = verify(env, policy="boundary", steps=steps, seed=seed)
-    return {"law": law, "risk": risk, "eta": eta,
+    return {"law": law, "risk": risk, "eta": eta, "mode": mode,
             "reports": [{**r.__dict__, "kept": r.kept} for r in reports]}
 
 
 def table(results) -> str:
-    lines = ["| noise law | risk | eta | constraint | steps | violations | rate | 95% upper | promised | kept |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| noise law | risk | eta | mode | constraint | steps | violations | rate | 95% upper | promised | worst excess | kept |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for res in results:
         for r in res["reports"]:
-            lines.append(f"| {res['law']} | {res['risk']} | {res['eta']} | {r['name']} ({r['kind']}) | {r['steps']} | "
-                         f"{r['violations']} | {r['rate']:.5f} | {r['upper_95']:.5f} | {r['promised']:.3f} | "
+            lines.append(f"| {res['law']} | {res['risk']} | {res['eta']} | {res['mode']} | {r['name']} ({r['kind']}) | "
+                         f"{r['steps']} | {r['violations']} | {r['rate']:.5f} | {r['upper_95']:.5f} | "
+                         f"{r['promised']:.3f} | {r['worst_excess']:.1e} | "
                          f"{'yes' if r['kept'] else '**no**'} |")
     return "\n".join(lines)
 

@@ -191,6 +191,27 @@ def test_same_seed_same_actions_same_observations():
         b.close()
 
 
+@pytest.mark.parametrize("law", ["gaussian", "uniform"])
+def test_table_noise_follows_its_law_with_the_declared_moments(law):
+    """Uniform draws of std 0.01 stay within sqrt(3) std; Gaussian ones do not; both have mean 0 and std 0.01."""
+    env = AirHockeyHitEnv(noise_std=0.01, noise_law=law)
+    try:
+        env.reset(seed=0)
+        zero = np.zeros(7, dtype=np.float32)
+        eps = np.array([env.step(zero)[4]["measurement"][0] - ah.TABLE_HEIGHT for _ in range(600)])
+    finally:
+        env.close()
+    assert abs(eps.mean()) < 4 * 0.01 / math.sqrt(600)
+    assert eps.std() == pytest.approx(0.01, rel=0.15)
+    beyond = np.abs(eps).max() > math.sqrt(3) * 0.01
+    assert beyond == (law == "gaussian")
+
+
+def test_unknown_noise_law_is_named():
+    with pytest.raises(InvalidParameterError, match="noise_law"):
+        AirHockeyHitEnv(noise_law="cauchy")
+
+
 def test_info_at_every_step_under_random_actions():
     env = AirHockeyHitEnv(velocity_limit=10.0)  # the URDF's limits: random commands then do hit the table
     names = env.constraint_set().names

@@ -30,6 +30,8 @@ def test_cvar_floor_keeps_its_promise_under_a_worst_case_policy(tmp_path):
     floor = _floor(reports)
     assert floor.violations > 0  # the policy really reaches the bound
     assert floor.kept, floor
+    # the worst excess is that of a noise draw past the tightened floor: a few std, not a drift
+    assert 0.0 < floor.worst_excess < 5 * 0.05
     write_report(reports, tmp_path)
     data = json.loads((tmp_path / "verification.json").read_text())
     assert {d["name"] for d in data} == {"circle", "floor"} and (tmp_path / "verification.png").is_file()
