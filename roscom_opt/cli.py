@@ -2,9 +2,9 @@
 
     roscom train --env circle --algo roscom-ppo --seed 0 [--total-steps N] [--epochs E] [--run-dir DIR]
                  [--eta 0.99] [--risk cvar|var|cantelli|exact] [--noise known|online] [--mode nullspace|qp]
-                 [--eval-episodes K] [--config FILE] [--overwrite] [--no-progress]
+                 [--eval-episodes K] [--config FILE] [--tensorboard] [--overwrite] [--no-progress]
     roscom train --resume RUN_DIR [--no-progress]
-    roscom evaluate RUN_DIR [--episodes N] [--seed S]
+    roscom evaluate RUN_DIR [--episodes N] [--seed S] [--video FILE.gif|FILE.mp4] [--video-episodes K]
     roscom plot RUN_DIR [RUN_DIR ...] [--out PNG] [--x epoch|env_steps]
     roscom plot SWEEP_DIR [--out DIR]          (a folder with sweep.json: comparisons and bound figures)
     roscom sweep CONFIG [CONFIG ...] [--out SWEEP_DIR] [--workers N] [--backend local|ray] [--address auto]
@@ -25,7 +25,7 @@ import signal
 import sys
 from pathlib import Path
 
-from .errors import CheckpointError, CodegenError, InvalidParameterError
+from .errors import CheckpointError, CodegenError, InvalidParameterError, MissingDependencyError
 from .experiments.config import LAYER_MODES, NOISE_MODES, RISKS, TrainConfig, read_config_file
 from .experiments.training import ALGORITHMS, DEMO_TOTAL_STEPS, ENVIRONMENTS, TrainingInterrupted
 
@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--mode", choices=LAYER_MODES, default=None, help="safety layer: null-space map or QP")
     t.add_argument("--eval-episodes", type=int, default=None, help="episodes of the final evaluation")
     t.add_argument("--config", type=Path, default=None, help="a .json/.toml/.yaml config (TrainConfig keys)")
+    t.add_argument("--tensorboard", action="store_true", default=None,
+                   help="also log to RUN_DIR/tensorboard/ (pip install 'roscom-opt[tensorboard]')")
     t.add_argument("--overwrite", action="store_true", help="replace the files of an existing run folder")
     t.add_argument("--no-progress", action="store_true", help="no progress bar (per-epoch lines only)")
     t.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
@@ -60,6 +62,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("run_dir", type=Path)
     e.add_argument("--episodes", type=int, default=None, help="default: the run's eval_episodes")
     e.add_argument("--seed", type=int, default=None, help="default: the run's evaluation seed")
+    e.add_argument("--video", type=Path, default=None, metavar="FILE",
+                   help="also render the first evaluation episode(s) to a .gif, or an .mp4 (the video extra)")
+    e.add_argument("--video-episodes", type=int, default=1, help="episodes in the video (default 1)")
 
     p = sub.add_parser("plot", help="draw J and c_avg learning curves of one or several runs, or of a sweep",
                        description="Learning curves of run folders; given one sweep folder (with sweep.json), "
@@ -133,7 +138,8 @@ def _train_config(args) -> TrainConfig:
     data = read_config_file(args.config) if args.config is not None else {}
     overrides = {"env": args.env, "algo": args.algo, "seed": args.seed, "total_steps": args.total_steps,
                  "epochs": args.epochs, "n_steps": args.n_steps, "eta": args.eta, "risk": args.risk,
-                 "noise": args.noise, "mode": args.mode, "eval_episodes": args.eval_episodes}
+                 "noise": args.noise, "mode": args.mode, "eval_episodes": args.eval_episodes,
+                 "tensorboard": args.tensorboard}
     data.update({k: v for k, v in overrides.items() if v is not None})
     return TrainConfig.from_dict(data)
 
@@ -252,9 +258,10 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.episodes is not None and args.episodes <= 0:
                 parser.error("--episodes must be > 0")
-            result = evaluate_run(args.run_dir, episodes=args.episodes, seed=args.seed)
+            result = evaluate_run(args.run_dir, episodes=args.episodes, seed=args.seed, video=args.video,
+                                  video_episodes=args.video_episodes)
             print(format_summary(result))
-            print(f"wrote {args.run_dir / 'evaluation.json'}")
+            print(f"wrote {args.run_dir / 'evaluation.json'}" + (f" and {args.video}" if args.video else ""))
         elif args.command == "plot" and len(args.run_dirs) == 1 and (args.run_dirs[0] / "sweep.json").is_file():
             from .experiments.plots import plot_sweep
 
@@ -283,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, FileExistsError) as exc:
         print(f"roscom: error: {exc}", file=sys.stderr)
         return 1
-    except InvalidParameterError as exc:
+    except (InvalidParameterError, MissingDependencyError) as exc:
         print(f"roscom: error: {exc}", file=sys.stderr)
         return 2
     except (CodegenError, CheckpointError) as exc:

@@ -62,3 +62,7 @@ class CheckpointError(RoscomError, RuntimeError):
 
 class KinematicsError(RoscomError, ValueError):
     """A URDF or a chain request is unusable: missing file, unknown link, unsupported joint."""
+
+
+class MissingDependencyError(RoscomError, ImportError):
+    """An optional feature was asked for whose package is not installed; the message names the extra."""

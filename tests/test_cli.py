@@ -16,7 +16,8 @@ pytestmark = [
 def trained(tmp_path_factory):
     run = tmp_path_factory.mktemp("cli") / "run"
     rc = main(["train", "--env", "circle", "--algo", "roscom-ppo", "--seed", "3", "--total-steps", "500",
-               "--run-dir", str(run), "--eta", "0.95", "--risk", "var", "--eval-episodes", "1", "--no-progress"])
+               "--run-dir", str(run), "--eta", "0.95", "--risk", "var", "--eval-episodes", "1", "--no-progress",
+               "--tensorboard"])
     assert rc == 0
     return run
 
@@ -25,6 +26,7 @@ def test_train_writes_the_run_with_the_options(trained):
     config = json.loads((trained / "config.json").read_text())
     assert (config["algo"], config["seed"], config["eta"], config["risk"], config["total_steps"]) == \
         ("roscom-ppo", 3, 0.95, "var", 500)
+    assert config["tensorboard"] is True and any((trained / "tensorboard").iterdir())
     summary = json.loads((trained / "summary.json").read_text())
     assert summary["env_steps"] == 500 and summary["episodes"] == 1
     for name in ("model.zip", "metrics.csv", "learning_curve.png"):

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from roscom_opt.cli import main
-from roscom_opt.errors import InvalidParameterError
+from roscom_opt.errors import InvalidParameterError, MissingDependencyError
 from roscom_opt.experiments.config import TrainConfig
 from roscom_opt.experiments.sweep import load_sweep, parse_sweep, read_sweep, run_state, run_sweep
 
@@ -140,7 +140,7 @@ def test_ray_backend_gives_the_same_result_files(smoke, tmp_path):
 def test_ray_absent_is_a_clear_error(smoke, tmp_path, monkeypatch):
     config, _ = smoke
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
-    with pytest.raises(InvalidParameterError, match="needs Ray"):
+    with pytest.raises(MissingDependencyError, match="needs Ray"):
         run_sweep(load_sweep(config), tmp_path / "x", backend="ray", log=None)
     assert not (tmp_path / "x").exists()
 

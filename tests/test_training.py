@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import roscom_envs  # noqa: F401  (registers the ids)
-from roscom_opt.errors import InvalidParameterError
+from roscom_opt.errors import InvalidParameterError, MissingDependencyError
 from roscom_opt.experiments import (ALGORITHMS, EPOCH_COLUMNS, TrainConfig, aggregate, episode_metrics,
                                     evaluate_run, load_run, step_violation, train)
 from roscom_opt.experiments.config import read_config_file
@@ -217,6 +217,31 @@ def test_safety_layer_keeps_cost_below_bare_ppo(runs):
     bare = runs["ppo"].summary["train_c_avg"]
     for algo in ("roscom-ppo", "atacom-ppo"):
         assert runs[algo].summary["train_c_avg"] < 0.2 * bare
+
+
+def test_tensorboard_logs_every_epochs_metrics(tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    config = TrainConfig.for_env("circle", algo="roscom-ppo", seed=4, total_steps=300, n_steps=100, batch_size=50,
+                                 ppo_epochs=1, epoch_eval_episodes=1, eval_episodes=1, tensorboard=True,
+                                 env_kwargs={"max_episode_steps": 50})
+    result = train(config, tmp_path / "run", progress=False, log=None, plot=False)
+    events = EventAccumulator(str(tmp_path / "run" / "tensorboard")).Reload()
+    j = events.Scalars("eval/J")
+    assert [e.step for e in j] == [100, 200, 300]
+    np.testing.assert_allclose([e.value for e in j], [row["J"] for row in result.rows], rtol=1e-6)
+    assert {"eval/c_avg", "eval/violation_rate", "train/episode_cost", "train/policy_gradient_loss"} <= \
+        set(events.Tags()["scalars"])
+
+
+def test_tensorboard_missing_is_named_before_the_run_folder_is_made(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "tensorboard", None)
+    with pytest.raises(MissingDependencyError, match=r"roscom-opt\[tensorboard\]"):
+        train(TrainConfig(algo="atacom-ppo", total_steps=10, tensorboard=True), tmp_path / "run", log=None)
+    assert not (tmp_path / "run").exists()
 
 
 def test_existing_run_folder_is_not_overwritten_silently(runs):

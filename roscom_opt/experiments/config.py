@@ -81,6 +81,7 @@ class TrainConfig:
     # execution
     device: str = "cpu"
     torch_threads: int = 1
+    tensorboard: bool = False     # also log to RUN/tensorboard/ (the tensorboard extra)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
@@ -228,6 +229,7 @@ _FLOAT = "float"
 _STR = "str"
 _INT_LIST = "list[int]"
 _DICT = "dict"
+_BOOL = "bool"
 
 _TYPES: dict[str, tuple[str, bool]] = {  # key -> (kind, may be None)
     "env": (_STR, False), "algo": (_STR, False), "seed": (_INT, False),
@@ -238,7 +240,7 @@ _TYPES: dict[str, tuple[str, bool]] = {  # key -> (kind, may be None)
     "total_steps": (_INT, True), "risk": (_STR, False), "noise": (_STR, False), "mode": (_STR, False),
     "eval_episodes": (_INT, False), "epoch_eval_episodes": (_INT, False), "eval_seed": (_INT, True),
     "device": (_STR, False), "torch_threads": (_INT, False), "env_kwargs": (_DICT, False),
-    "cost_limit": (_FLOAT, False), "target_kl": (_FLOAT, False),
+    "cost_limit": (_FLOAT, False), "target_kl": (_FLOAT, False), "tensorboard": (_BOOL, False),
 }
 
 
@@ -256,6 +258,7 @@ def _check_type(key: str, value) -> None:
         _STR: isinstance(value, str),
         _INT_LIST: isinstance(value, (list, tuple)) and all(_is_int(v) for v in value),
         _DICT: isinstance(value, Mapping) and all(isinstance(k, str) for k in value),
+        _BOOL: isinstance(value, bool),
     }[kind]
     if not ok:
         raise InvalidParameterError(

@@ -50,7 +50,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-from ..errors import CheckpointError, InvalidParameterError
+from ..errors import CheckpointError, InvalidParameterError, MissingDependencyError
 from .config import TrainConfig, read_config_file
 
 SWEEP_FILE = "sweep.json"
@@ -651,8 +651,8 @@ def _import_ray():
     try:
         import ray
     except ImportError as exc:
-        raise InvalidParameterError("the ray backend needs Ray: pip install 'roscom-opt[distributed]' "
-                                    "(or pip install 'ray>=2.9')") from exc
+        raise MissingDependencyError("the ray backend needs Ray: pip install 'roscom-opt[distributed]' "
+                                     "(or pip install 'ray>=2.9')") from exc
     return ray
 
 

@@ -50,7 +50,7 @@ import numpy as np
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ..errors import CheckpointError, InvalidParameterError
+from ..errors import CheckpointError, InvalidParameterError, MissingDependencyError
 from .config import TrainConfig
 from .metrics import EVAL_KEYS, EpochMetricsCallback, MetricsWriter, aggregate, evaluate_model, inequality_names
 
@@ -313,6 +313,8 @@ def _open_session(config: TrainConfig) -> _Session:
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    if config.tensorboard:
+        _require_tensorboard()
     spec = env_spec(config.env)
     train_env = algorithm_spec(config.algo).make_env(config)
     names = spec.violation_names if spec.violation_names is not None else inequality_names(train_env)
@@ -336,6 +338,8 @@ def _learn(config: TrainConfig, run_dir: Path, model, session: _Session, writer:
         resumed_from = [*state["resumed_from_epochs"], state["epoch"]]
         previous_time = state["wall_time_s"]
     checkpoints = CheckpointCallback(run_dir, callback, resumed_from)
+    if config.tensorboard:
+        model.set_logger(tensorboard_logger(run_dir))
     if progress is None:
         progress = progress_bar_available()
 
@@ -380,6 +384,23 @@ def _learn(config: TrainConfig, run_dir: Path, model, session: _Session, writer:
     if log is not None:
         log(format_summary(summary))
     return TrainResult(run_dir, summary, callback.rows, model)
+
+
+def tensorboard_logger(run_dir: Path):
+    """SB3's logger writing TensorBoard event files to ``RUN/tensorboard/``: the epoch metrics
+    (``eval/J``, ``eval/c_avg``, ...) beside SB3's own losses. A resumed run adds a new event file."""
+    from stable_baselines3.common.logger import configure
+
+    _require_tensorboard()
+    return configure(str(run_dir / "tensorboard"), ["tensorboard"])
+
+
+def _require_tensorboard() -> None:
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        raise MissingDependencyError("config key 'tensorboard' needs the tensorboard package: "
+                                     "pip install 'roscom-opt[tensorboard]'") from None
 
 
 # -- checkpoints ------------------------------------------------------------------------
@@ -560,12 +581,18 @@ def load_run(run_dir: str | Path):
 
 
 def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int | None = None,
-                 write: bool = True) -> dict[str, Any]:
+                 write: bool = True, video: str | Path | None = None, video_episodes: int = 1) -> dict[str, Any]:
     """Load a run's model, evaluate it deterministically and write ``evaluation.json``.
 
     With the default episodes and seed this repeats the final evaluation of ``summary.json``.
+    ``video`` (a ``.gif`` or ``.mp4`` path) also renders the first ``video_episodes`` of those
+    episodes (:func:`~roscom_opt.experiments.video.record_video`).
     """
+    from .video import check_video_path, record_video
+
     run_dir = Path(run_dir)
+    if video is not None:
+        video = check_video_path(video)  # before the rollouts, not after them
     config, model = load_run(run_dir)
     import torch
 
@@ -575,6 +602,8 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, seed: int | N
     result = {"env": config.env, "algo": config.algo, "seed": config.seed,
               "eval_seed": config.evaluation_seed if seed is None else seed, **result,
               "wall_time_s": time.perf_counter() - started}
+    if video is not None:
+        result["video"] = str(record_video(model, config, video, video_episodes, seed=seed))
     if write:
         write_json(run_dir / "evaluation.json", result)
     return result
@@ -637,11 +666,17 @@ def format_comparison(comparison: dict[str, Any]) -> str:
 
 # -- files ------------------------------------------------------------------------------
 
+_UMASK = os.umask(0)  # read once, at import: os.umask has no read-only form and is process-wide
+os.umask(_UMASK)
+
+
 @contextmanager
-def _atomic_target(path: Path, suffix: str):
+def atomic_target(path: Path, suffix: str):
     """A temporary file beside ``path``: on success it is synced and replaces ``path``; on failure it goes."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=suffix)
     os.close(fd)
+    # mkstemp makes the file 0600; results are meant to be shared, so give it the umask's usual mode.
+    os.chmod(tmp, 0o666 & ~_UMASK)
     try:
         yield tmp
         _fsync(tmp)
@@ -655,7 +690,7 @@ def _atomic_target(path: Path, suffix: str):
 def save_model_atomic(model, path: str | Path) -> Path:
     """``model.save`` to a temporary file in the same folder, then ``os.replace`` onto ``path``."""
     path = Path(path)
-    with _atomic_target(path, ".zip") as tmp:
+    with atomic_target(path, ".zip") as tmp:
         model.save(tmp)
     return path
 
@@ -663,7 +698,7 @@ def save_model_atomic(model, path: str | Path) -> Path:
 def write_json(path: str | Path, data: dict) -> Path:
     """Write JSON atomically; non-finite floats become null."""
     path = Path(path)
-    with _atomic_target(path, ".json") as tmp:
+    with atomic_target(path, ".json") as tmp:
         with open(tmp, "w") as f:
             json.dump(_finite(data), f, indent=2, sort_keys=False)
             f.write("\n")
