@@ -10,7 +10,7 @@
     roscom sweep CONFIG [CONFIG ...] [--out SWEEP_DIR] [--workers N] [--backend local|ray] [--address auto]
                  [--dry-run] [--no-plot] [--export DIR]
     roscom demo [--total-steps N] [--run-dir runs/demo] [--seed S]
-    roscom verify [--env circle] [--method roscom|atacom] [--risk cvar] [--eta 0.99] [--steps N]
+    roscom verify [--env circle] [--method roscom|atacom] [--risk cvar] [--eta 0.99] [--steps N] [--k-c K]
                   [--policy random|boundary|RUN_DIR] [--noise-law gaussian|student_t3|uniform|bimodal] [--out DIR]
     roscom codegen FILE.py [--out DIR] [--name NAME] [--example FUNCTION]
 
@@ -114,6 +114,8 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--noise", choices=NOISE_MODES, default="known")
     v.add_argument("--mode", choices=LAYER_MODES, default="nullspace")
     v.add_argument("--steps", type=int, default=100_000)
+    v.add_argument("--k-c", type=float, default=None, dest="K_c",
+                   help="the layer's error-correction gain K_c (default: the layer's, 10)")
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--policy", default="random",
                    help="'random', 'boundary' (pushes the nearest inequality), or a run folder with model.zip")
@@ -210,7 +212,8 @@ def _verify(args) -> None:
     if args.steps <= 0:
         raise InvalidParameterError("--steps must be > 0")
     env = make_safe_env(ENVIRONMENTS[args.env].env_id, method=args.method, risk=args.risk, eta=args.eta,
-                        noise=args.noise, mode=args.mode, env_kwargs={"noise_law": args.noise_law})
+                        noise=args.noise, mode=args.mode, env_kwargs={"noise_law": args.noise_law},
+                        **({} if args.K_c is None else {"K_c": args.K_c}))
     policy = args.policy
     if policy not in ("random", "boundary"):
         # Loading a checkpoint executes code: only from the folder named on the command line.
