@@ -116,6 +116,18 @@ def test_interrupted_runs_are_resumed(smoke, tmp_path):
         assert [line.split(",")[0] for line in lines[1:]] == ["1", "2"]
 
 
+def test_a_run_folder_from_before_a_new_config_key_is_still_the_same_run(smoke, tmp_path, capsys):
+    """A config.json without a key TrainConfig gained later ran with that key's default."""
+    config, original = smoke
+    run = original / "circle/ppo/seed0"
+    data = json.loads((run / "config.json").read_text())
+    del data["tensorboard"]
+    (run / "config.json").write_text(json.dumps(data))
+    assert main(["sweep", str(config), "--out", str(original), "--no-plot"]) == 0
+    record = {r["key"]: r for r in read_sweep(original)["runs"]}
+    assert record["circle/ppo/seed0"]["action"] == "skipped"
+
+
 def test_a_run_folder_with_another_config_is_refused(smoke, tmp_path, capsys):
     config, original = smoke
     changed = tmp_path / "changed.toml"
