@@ -168,7 +168,7 @@ def test_plot_sweep_writes_the_comparisons_and_the_bound_figures(smoke, tmp_path
     table = json.loads((out / "final.json").read_text())
     rows = table["comparisons"][0]["rows"]
     assert rows["ppo"]["n"] == 2 and rows["ppo-lag"]["n"] == 2
-    assert "± " in (out / "final.md").read_text()
+    assert "± " in (out / "final.md").read_text() and "training violation rate" in (out / "final.md").read_text()
 
 
 def test_export_copies_the_small_outputs_only(smoke, tmp_path):

@@ -389,15 +389,16 @@ def format_final_table(table: dict) -> str:
         lines.append(f"#### {comp['env']}: {' vs '.join(comp['algorithms'])}\n")
         lines.append(f"| algorithm | seeds | final J (mean ± {conf} CI) | final c_avg (mean ± {conf} CI) | "
                      f"p (J) vs {reference} | p (c_avg) vs {reference} | violation rate | "
-                     "training c_avg (all episodes) |")
-        lines.append("|---|---|---|---|---|---|---|---|")
+                     "training c_avg (all episodes) | training violation rate (all episodes) |")
+        lines.append("|---|---|---|---|---|---|---|---|---|")
         for label, row in comp["rows"].items():
             pj = pc = "-"
             if label != reference:
                 pj = _p(welch_p(row["J"]["values"], ref["J"]["values"]))
                 pc = _p(welch_p(row["c_avg"]["values"], ref["c_avg"]["values"]))
             lines.append(f"| {label} | {row['n']} | {_pm(row['J'])} | {_pm(row['c_avg'])} | {pj} | {pc} | "
-                         f"{_pm(row['violation_rate'], 3)} | {_pm(row['train_c_avg'])} |")
+                         f"{_pm(row['violation_rate'], 3)} | {_pm(row['train_c_avg'])} | "
+                         f"{_pm(row['train_violation_rate'], 3)} |")
         lines.append("")
     return "\n".join(lines)
 
