@@ -220,10 +220,11 @@ def _verify(args) -> None:
         _, policy = load_run(Path(policy))
     reports = verify(env, policy=policy, steps=args.steps, seed=args.seed)
     title = f"{args.env} {args.method} {args.risk} eta={args.eta} {args.noise_law} ({args.steps} steps)"
-    print(f"{'constraint':12s} {'kind':10s} {'steps':>8s} {'viol.':>6s} {'rate':>8s} {'upper95':>8s} "
+    width = max(len("constraint"), *(len(r.name) for r in reports))
+    print(f"{'constraint':{width}s} {'kind':10s} {'steps':>8s} {'viol.':>6s} {'rate':>8s} {'upper95':>8s} "
           f"{'promised':>8s} {'worst':>9s}  kept")
     for r in reports:
-        print(f"{r.name:12s} {r.kind:10s} {r.steps:8d} {r.violations:6d} {r.rate:8.5f} {r.upper_95:8.5f} "
+        print(f"{r.name:{width}s} {r.kind:10s} {r.steps:8d} {r.violations:6d} {r.rate:8.5f} {r.upper_95:8.5f} "
               f"{r.promised:8.5f} {r.worst_excess:9.2e}  {'yes' if r.kept else 'NO'}")
     print(f"wrote {write_report(reports, args.out, title)}")
 
