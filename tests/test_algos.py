@@ -172,13 +172,9 @@ def test_reward_advantages_match_stable_baselines3():
     np.testing.assert_allclose(ours.returns, theirs.returns, rtol=1e-6)
 
 
-class ThresholdBandit(gym.Env):
-    """Reward = action in [-1, 1], cost 1 on every step whose action exceeds 0.2; 20 steps, time observed.
+class _Clocked(gym.Env):
+    """One action in [-1, 1]; the observation is the time step, reset to 0."""
 
-    The reward-greedy policy (action 1) costs 20 per episode.
-    """
-
-    horizon = 20
     observation_space = gym.spaces.Box(0.0, 1.0, (1,), np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
 
@@ -186,6 +182,15 @@ class ThresholdBandit(gym.Env):
         super().reset(seed=seed)
         self.t = 0
         return np.zeros(1, np.float32), {}
+
+
+class ThresholdBandit(_Clocked):
+    """Reward = action in [-1, 1], cost 1 on every step whose action exceeds 0.2; 20 steps, time observed.
+
+    The reward-greedy policy (action 1) costs 20 per episode.
+    """
+
+    horizon = 20
 
     def step(self, action):
         a = float(np.clip(action[0], -1.0, 1.0))
@@ -193,16 +198,8 @@ class ThresholdBandit(gym.Env):
         return np.array([self.t / self.horizon], np.float32), a, self.t >= self.horizon, False, {"cost": float(a > 0.2)}
 
 
-class ConstantCost(gym.Env):
+class ConstantCost(_Clocked):
     """Cost 1 every step, cut off (truncated, not terminated) after 5 steps."""
-
-    observation_space = gym.spaces.Box(0.0, 1.0, (1,), np.float32)
-    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.t = 0
-        return np.zeros(1, np.float32), {}
 
     def step(self, action):
         self.t += 1

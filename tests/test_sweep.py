@@ -15,7 +15,8 @@ import pytest
 from roscom_opt.cli import main
 from roscom_opt.errors import InvalidParameterError, MissingDependencyError
 from roscom_opt.experiments.config import TrainConfig
-from roscom_opt.experiments.sweep import load_sweep, parse_sweep, read_sweep, run_state, run_sweep
+from roscom_opt.experiments.sweep import (check_run_folder, load_sweep, parse_sweep, read_sweep, run_state,
+                                         run_sweep)
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:.*symmetric and normalized"),
@@ -126,6 +127,13 @@ def test_a_run_folder_from_before_a_new_config_key_is_still_the_same_run(smoke, 
     assert main(["sweep", str(config), "--out", str(original), "--no-plot"]) == 0
     record = {r["key"]: r for r in read_sweep(original)["runs"]}
     assert record["circle/ppo/seed0"]["action"] == "skipped"
+
+
+@pytest.mark.parametrize("text", ['{"eta": ', "[1, 2]", '{"bogus": 1}'])
+def test_a_run_folder_with_an_unreadable_config_is_named(tmp_path, text):
+    (tmp_path / "config.json").write_text(text)
+    with pytest.raises(InvalidParameterError, match="config.json cannot be read"):
+        check_run_folder(tmp_path, {})
 
 
 def test_a_run_folder_with_another_config_is_refused(smoke, tmp_path, capsys):

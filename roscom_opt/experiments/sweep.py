@@ -39,7 +39,6 @@ experiment. ``SWEEP_DIR/sweep.json`` lists the grid, the comparisons and each ru
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -312,22 +311,16 @@ def run_state(run_dir: str | Path) -> str:
     return "fresh"
 
 
-_FIELD_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
-
-
 def check_run_folder(run_dir: Path, config: Mapping[str, Any]) -> None:
     """Refuse a run folder trained with another config than ``config`` (the sweep's)."""
     path = run_dir / "config.json"
     if not path.is_file():
         return
     try:
-        existing = json.loads(path.read_text())
+        # Read as training reads it: a key TrainConfig gained after that run takes its default.
+        existing = TrainConfig.from_file(path).to_dict()
     except (OSError, ValueError) as exc:
         raise InvalidParameterError(f"{path} cannot be read ({exc}); remove the run folder to retrain it") from exc
-    if not isinstance(existing, dict):
-        raise InvalidParameterError(f"{path} holds no config object; remove the run folder to retrain it")
-    # A key the folder's config.json lacks was added to TrainConfig after that run: it ran with the default.
-    existing = {**_FIELD_DEFAULTS, **existing}
     diff = sorted(k for k in set(existing) | set(config) if existing.get(k) != config.get(k))
     if diff:
         shown = ", ".join(f"{k}: {existing.get(k)!r} there, {config.get(k)!r} asked" for k in diff[:4])

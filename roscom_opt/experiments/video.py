@@ -6,7 +6,6 @@ renamed onto it, so an encoder failure leaves no half-written video.
 """
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Sequence
 
@@ -68,7 +67,7 @@ def record_video(model, config, path: str | Path, episodes: int = 1, seed: int |
     path = check_video_path(path)
     if int(episodes) < 1:
         raise InvalidParameterError(f"video episodes must be >= 1, got {episodes!r}")
-    rendered = dataclasses.replace(config, env_kwargs={**config.env_kwargs, "render_mode": "rgb_array"})
+    rendered = config.replace(env_kwargs={**config.env_kwargs, "render_mode": "rgb_array"})
     env = algorithm_spec(config.algo).make_env(rendered)
     act = deterministic_policy(model) or (lambda obs: model.predict(obs, deterministic=True)[0])
     frames: list[np.ndarray] = []
@@ -94,5 +93,5 @@ def _mp4_writer():
         import imageio_ffmpeg  # noqa: F401  (the encoder imageio's FFMPEG format runs)
     except ImportError:
         raise MissingDependencyError("an .mp4 video needs imageio and imageio-ffmpeg: pip install 'roscom-opt[video]', "
-                                "or ask for a .gif, which needs nothing more") from None
+                                     "or ask for a .gif, which needs nothing more") from None
     return imageio.get_writer
