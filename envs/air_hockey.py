@@ -32,7 +32,7 @@ from gymnasium import spaces
 from pybullet_utils.bullet_client import BulletClient
 
 from roscom_opt.constraints import ConstraintSet
-from roscom_opt.errors import ActionError, InvalidParameterError, StateError
+from roscom_opt.errors import ActionError, InvalidParameterError, StateError, shown
 from roscom_opt.fastcall import BoundFunction
 from roscom_opt.kinematics import KinematicsError, UrdfChain
 from roscom_opt.noise import Gaussian
@@ -340,7 +340,7 @@ class AirHockeyHitEnv(gym.Env):
     def step(self, action):
         if np.shape(action) != (N_JOINTS,) or not np.all(np.isfinite(action)):
             raise ActionError(f"AirHockeyHitEnv.step: action must be {N_JOINTS} finite joint velocities, "
-                              f"got {np.asarray(action)!r}")
+                              f"got {shown(np.asarray(action))}")
         np.clip(action, -self.velocity_limit, self.velocity_limit, out=self._command)
         c = self.client
         c.setJointMotorControlArray(self.robot_id, range(N_JOINTS), pybullet.VELOCITY_CONTROL,
@@ -533,11 +533,11 @@ class AirHockeyHitEnv(gym.Env):
 
 def _require(ok: bool, name: str, value, condition: str) -> None:
     if not ok:
-        raise InvalidParameterError(f"AirHockeyHitEnv: {name} must {condition}, got {value!r}")
+        raise InvalidParameterError(f"AirHockeyHitEnv: {name} must {condition}, got {shown(value)}")
 
 
 def _finite(value, shape: tuple[int, ...], name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape or not np.isfinite(arr).all():
-        raise StateError(f"AirHockeyHitEnv.set_state: {name} must be {shape[0]} finite numbers, got {value!r}")
+        raise StateError(f"AirHockeyHitEnv.set_state: {name} must be {shape[0]} finite numbers, got {shown(value)}")
     return arr

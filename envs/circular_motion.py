@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from roscom_opt.constraints import ConstraintSet
-from roscom_opt.errors import ActionError, InvalidParameterError, StateError
+from roscom_opt.errors import ActionError, InvalidParameterError, StateError, shown
 from roscom_opt.noise import Gaussian
 
 from .noise_laws import law
@@ -249,11 +249,11 @@ def _positive(value: float) -> bool:
 
 def _require(ok: bool, name: str, value, condition: str) -> None:
     if not ok:
-        raise InvalidParameterError(f"CircularMotionEnv: {name} must {condition}, got {value!r}")
+        raise InvalidParameterError(f"CircularMotionEnv: {name} must {condition}, got {shown(value)}")
 
 
 def _finite_pair(value, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (2,) or not np.isfinite(arr).all():
-        raise StateError(f"CircularMotionEnv.set_state: {name} must be 2 finite numbers, got {value!r}")
+        raise StateError(f"CircularMotionEnv.set_state: {name} must be 2 finite numbers, got {shown(value)}")
     return arr

@@ -13,7 +13,7 @@ from typing import Iterator, Mapping
 import casadi as ca
 import numpy as np
 
-from .errors import ConstraintDefinitionError
+from .errors import ConstraintDefinitionError, shown
 from .noise import NoiseModel
 
 
@@ -54,13 +54,25 @@ class ConstraintSet:
         self._declared = ca.symvar(ca.vertcat(self.q, self.x, self.p))
         if len(self._declared) != self.q.numel() + self.x.numel() + self.p.numel():
             raise ConstraintDefinitionError("q, x and p must be distinct symbols")
+        self._symbols = {"q": self.q, "x": self.x, "p": self.p}
+        self._role = {self._symbols[role][i].name(): role for role in self._symbols
+                      for i in range(self._symbols[role].numel())}
         self._constraints: dict[str, Constraint] = {}
 
     def add_equality(self, name: str, expr, noise: NoiseModel | None = None, tolerance: float = 0.0) -> Constraint:
-        """``|expr(q, x, p) + eps| <= tolerance`` with probability eta once tightened."""
+        """``|expr(q, x, p) + eps| <= tolerance`` with probability eta once tightened.
+
+        ``tolerance=0`` (the default) means *hold the mean surface*: the layer keeps
+        ``expr = -mean(eps)`` exactly, and the manifold's ``bounds`` for it is the
+        eta-band in which the true surface lies, not a band the robot may move in.
+        A tolerance ``> 0`` is a band ``|expr + eps| <= tolerance`` to stay in with
+        probability eta; too small a one raises :class:`~roscom_opt.errors.EmptyBandError`
+        at :meth:`tighten`, listing the smallest tolerance of every risk measure.
+        """
         tol = float(tolerance)
         if not np.isfinite(tol) or tol < 0.0:
-            raise ConstraintDefinitionError(f"constraint {name!r}: tolerance must be finite and >= 0, got {tolerance!r}")
+            raise ConstraintDefinitionError(
+                f"constraint {name!r}: tolerance must be finite and >= 0, got {shown(tolerance)}")
         return self._add(Constraint(name, "equality", self._check(name, expr), self._check_noise(name, noise), tol))
 
     def add_inequality(self, name: str, expr, noise: NoiseModel | None = None) -> Constraint:
@@ -85,6 +97,19 @@ class ConstraintSet:
         if expr.shape != (1, 1):
             raise ConstraintDefinitionError(f"constraint {name!r}: expression must be scalar, got shape {expr.shape}")
         unknown = [s for s in ca.symvar(expr) if not any(ca.is_equal(s, d) for d in self._declared)]
+        # A symbol named like a declared one is a second SX.sym call with the same name, which
+        # CasADi keeps apart: say so, since the names alone read as the set's own symbols.
+        twins = sorted({s.name() for s in unknown if s.name() in self._role})
+        if twins:
+            roles = sorted({self._role[n] for n in twins}, key="qxp".index)
+            made_with = " and ".join(
+                f"{r} ({', '.join(self._symbols[r][i].name() for i in range(self._symbols[r].numel()))})"
+                for r in roles)
+            raise ConstraintDefinitionError(
+                f"constraint {name!r} uses {', '.join(twins)} of a different casadi symbol than the {made_with} "
+                f"this set was made with, although the names are the same; CasADi tells symbols apart by "
+                f"identity, not by name. Build the expression from the set's own "
+                f"{' and '.join('cs.' + r for r in roles)}")
         if unknown:
             names = ", ".join(sorted({s.name() for s in unknown}))
             raise ConstraintDefinitionError(

@@ -2,8 +2,20 @@
 
 Errors caused by a bad value derive from ``ValueError`` so that generic
 callers can catch them the usual way; every message names the constraint,
-argument or file at fault.
+argument or file at fault, and shows numbers as the user wrote them
+(:func:`shown`).
 """
+import numpy as np
+
+
+def shown(value) -> str:
+    """``value`` for a message: numpy scalars and 0-d arrays as the plain number, arrays as lists.
+
+    ``repr`` would print ``array(1.5)`` or ``np.float64(1.5)`` where the user passed ``1.5``.
+    """
+    if isinstance(value, (np.ndarray, np.generic)):
+        return repr(value.item() if np.ndim(value) == 0 else np.asarray(value).tolist())
+    return repr(value)
 
 
 class RoscomError(Exception):
@@ -19,12 +31,19 @@ class ConstraintDefinitionError(RoscomError, ValueError):
 
 
 class EmptyBandError(RoscomError, ValueError):
-    """An equality tolerance is too small for its noise: no policy can meet eta."""
+    """An equality tolerance is too small for its noise: no policy can meet eta.
 
-    def __init__(self, message: str, constraint: str, min_tolerance: float):
+    ``min_tolerance`` is the smallest tolerance for the measure asked for;
+    ``min_tolerances`` maps every risk measure to its own, so one error answers
+    which tolerance each would accept.
+    """
+
+    def __init__(self, message: str, constraint: str, min_tolerance: float,
+                 min_tolerances: dict[str, float] | None = None):
         super().__init__(message)
         self.constraint = constraint
         self.min_tolerance = min_tolerance
+        self.min_tolerances = dict(min_tolerances or {})
 
 
 class ActionError(RoscomError, ValueError):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import risk
-from .errors import InsufficientSamplesError, InvalidParameterError
+from .errors import InsufficientSamplesError, InvalidParameterError, shown
 
 
 class NoiseModel:
@@ -49,7 +49,7 @@ class Gaussian(NoiseModel):
 
     def __post_init__(self):
         if not np.isfinite(self.mean):
-            raise InvalidParameterError(f"Gaussian mean must be finite, got {self.mean!r}")
+            raise InvalidParameterError(f"Gaussian mean must be finite, got {shown(self.mean)}")
         risk.check_std(self.std, "Gaussian std")
 
     def moments(self) -> tuple[float, float]:
@@ -69,7 +69,7 @@ class Samples(NoiseModel):
         self.values = values
 
     def moments(self) -> tuple[float, float]:
-        return float(np.mean(self.values)), float(np.std(self.values, ddof=1))
+        return risk.sample_moments(self.values)
 
     def inequality_bound(self, eta: float, measure: str) -> float:
         if measure in ("var", "cvar", "exact"):
@@ -94,13 +94,13 @@ class OnlineGaussian(NoiseModel):
 
     def __init__(self, window: int | None = None, min_samples: int = 30, prior: Gaussian | None = None):
         if window is not None and int(window) < 2:
-            raise InvalidParameterError(f"window must be >= 2 or None, got {window!r}")
+            raise InvalidParameterError(f"window must be >= 2 or None, got {shown(window)}")
         if int(min_samples) < 2:
-            raise InvalidParameterError(f"min_samples must be >= 2, got {min_samples!r}")
+            raise InvalidParameterError(f"min_samples must be >= 2, got {shown(min_samples)}")
         if window is not None and int(min_samples) > int(window):
             # A window holds at most `window` samples: such an estimate could never become ready.
             raise InvalidParameterError(
-                f"min_samples={min_samples!r} exceeds window={window!r}: the estimate would never be ready")
+                f"min_samples={shown(min_samples)} exceeds window={shown(window)}: the estimate would never be ready")
         self.window = None if window is None else int(window)
         self.min_samples = int(min_samples)
         self.prior = prior
@@ -115,7 +115,7 @@ class OnlineGaussian(NoiseModel):
     def update(self, sample: float) -> None:
         x = float(sample)
         if not np.isfinite(x):
-            raise InvalidParameterError(f"noise measurement must be finite, got {sample!r}")
+            raise InvalidParameterError(f"noise measurement must be finite, got {shown(sample)}")
         if self.window and self.count >= self.window:
             slot = self.count % self.window
             old = self._ring[slot]

@@ -14,10 +14,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from .errors import EmptyBandError, InvalidParameterError
+from .errors import EmptyBandError, InvalidParameterError, shown
 
 INEQUALITY_MEASURES = ("var", "cvar", "cantelli", "none")
 EQUALITY_MEASURES = ("var", "cvar", "exact", "cantelli", "none")
+# The measures whose band can be empty: "none" ignores the noise.
+BAND_MEASURES = ("var", "cvar", "exact", "cantelli")
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
 
@@ -28,21 +30,21 @@ def _pdf(z):
 def check_eta(eta, name: str = "eta") -> np.ndarray:
     eta = np.asarray(eta, dtype=float)
     if not np.all(np.isfinite(eta)) or np.any(eta <= 0.0) or np.any(eta >= 1.0):
-        raise InvalidParameterError(f"{name} must lie strictly inside (0, 1), got {eta!r}")
+        raise InvalidParameterError(f"{name} must lie strictly inside (0, 1), got {shown(eta)}")
     return eta
 
 
 def check_std(std, name: str = "std") -> np.ndarray:
     std = np.asarray(std, dtype=float)
     if not np.all(np.isfinite(std)) or np.any(std < 0.0):
-        raise InvalidParameterError(f"{name} must be finite and >= 0, got {std!r}")
+        raise InvalidParameterError(f"{name} must be finite and >= 0, got {shown(std)}")
     return std
 
 
 def _check_mean(mean, name: str = "mean") -> np.ndarray:
     mean = np.asarray(mean, dtype=float)
     if not np.all(np.isfinite(mean)):
-        raise InvalidParameterError(f"{name} must be finite, got {mean!r}")
+        raise InvalidParameterError(f"{name} must be finite, got {shown(mean)}")
     return mean
 
 
@@ -130,9 +132,10 @@ def equality_band(mean, std, eta, tolerance=0.0, measure: str = "var", name: str
 
     With ``tolerance = 0`` no configuration meets the requirement when
     ``std > 0``; the band returned is then the eta-band of the constraint
-    surface, ``-mu -/+ kappa*sigma`` (Fig. 6 of the paper), and the layer keeps
-    the robot on ``f = -mu``. With ``tolerance > 0`` an empty band raises
-    :class:`EmptyBandError` naming the smallest tolerance that would work.
+    surface, ``-mu -/+ kappa*sigma`` (Fig. 6 of the paper), where the true
+    surface lies with probability eta. It is not a band the robot may move in:
+    the layer holds ``f = -mu``. With ``tolerance > 0`` an empty band raises
+    :class:`EmptyBandError` naming the smallest tolerance of every measure.
     """
     _check_measure(measure, EQUALITY_MEASURES)
     mean = _check_mean(mean)
@@ -140,7 +143,7 @@ def equality_band(mean, std, eta, tolerance=0.0, measure: str = "var", name: str
     eta = check_eta(eta)
     delta = np.asarray(tolerance, dtype=float)
     if not np.all(np.isfinite(delta)) or np.any(delta < 0.0):
-        raise InvalidParameterError(f"tolerance of {name!r} must be finite and >= 0, got {delta!r}")
+        raise InvalidParameterError(f"tolerance of {name!r} must be finite and >= 0, got {shown(delta)}")
     if measure == "none":
         return -delta - 0.0 * mean, delta + 0.0 * mean
     if np.all(delta == 0.0):
@@ -148,11 +151,9 @@ def equality_band(mean, std, eta, tolerance=0.0, measure: str = "var", name: str
         return -mean - k * std, -mean + k * std
     needed = minimum_tolerance(std, eta, measure)
     if np.any(delta < needed):
-        raise EmptyBandError(
-            f"equality {name!r}: tolerance {float(np.max(delta)):.6g} is too small for noise std "
-            f"{float(np.max(std)):.6g} at eta={float(np.max(eta)):.6g} with measure {measure!r}; "
-            f"the smallest tolerance that works is {float(np.max(needed)):.6g}",
-            constraint=name, min_tolerance=float(np.max(needed)))
+        per_measure = {m: float(np.max(minimum_tolerance(std, eta, m))) for m in BAND_MEASURES}
+        raise _empty_band(name, float(np.max(delta)), f"noise std {float(np.max(std)):.6g}",
+                          float(np.max(eta)), measure, per_measure)
     if measure == "exact":
         w = exact_half_width(std, eta, delta)
         return -mean - w, -mean + w
@@ -174,6 +175,30 @@ def _empirical_tail(samples: np.ndarray, level, measure: str, upper: bool) -> np
     if measure == "var":
         return q
     return np.mean(samples[samples <= q]) if samples[samples <= q].size else q
+
+
+def _empirical_half_width(samples: np.ndarray, level: float, measure: str) -> float:
+    """Half the width of the samples' split eta-band: the empirical band's smallest tolerance."""
+    upper = float(_empirical_tail(samples, level, measure, upper=True))
+    lower = float(_empirical_tail(samples, level, measure, upper=False))
+    return (upper - lower) / 2.0
+
+
+def sample_moments(samples) -> tuple[float, float]:
+    """Mean and unbiased (``ddof=1``) standard deviation: the moments a sampled law is tightened with."""
+    samples = np.asarray(samples, dtype=float)
+    return float(np.mean(samples)), float(np.std(samples, ddof=1))
+
+
+def _empty_band(name: str, tolerance: float, noise: str, eta: float, measure: str,
+                per_measure: dict[str, float]) -> EmptyBandError:
+    """The error for a tolerance below ``per_measure[measure]``, listing every measure's minimum at once."""
+    listing = ", ".join(f"{m} {value:.6g}" for m, value in per_measure.items())
+    return EmptyBandError(
+        f"equality {name!r}: tolerance {tolerance:.6g} is too small for {noise} at eta={eta:.6g} with measure "
+        f"{measure!r}, which needs at least {per_measure[measure]:.6g}. Smallest tolerance per measure: {listing}. "
+        f"(tolerance=0 instead holds the mean surface f = -mean: no band to move in.)",
+        constraint=name, min_tolerance=per_measure[measure], min_tolerances=per_measure)
 
 
 def _check_samples(samples, name: str) -> np.ndarray:
@@ -202,15 +227,17 @@ def empirical_equality_band(samples, eta, tolerance=0.0, measure: str = "var", n
     lower = float(_empirical_tail(eps, level, measure, upper=False))
     delta = float(tolerance)
     if not np.isfinite(delta) or delta < 0.0:
-        raise InvalidParameterError(f"tolerance of {name!r} must be finite and >= 0, got {tolerance!r}")
+        raise InvalidParameterError(f"tolerance of {name!r} must be finite and >= 0, got {shown(tolerance)}")
     if delta == 0.0:
         return -upper, -lower
     # The band ``-delta - lower <= f <= delta - upper``, as centre -/+ half-width, so that
     # ``delta = min_tolerance`` is accepted exactly and rounding cannot invert the band.
     needed = (upper - lower) / 2.0
     if delta < needed:
-        raise EmptyBandError(
-            f"equality {name!r}: tolerance {delta:.6g} is too small for the sampled noise at eta={eta:.6g}; "
-            f"the smallest tolerance that works is {needed:.6g}", constraint=name, min_tolerance=needed)
+        per_measure = {m: _empirical_half_width(eps, level, m) for m in ("var", "cvar")}
+        _, std = sample_moments(eps)
+        for m in ("exact", "cantelli"):
+            per_measure[m] = float(minimum_tolerance(std, eta, m))
+        raise _empty_band(name, delta, f"the sampled noise ({eps.size} samples)", eta, measure, per_measure)
     centre, half = -(upper + lower) / 2.0, delta - needed
     return centre - half, centre + half

@@ -30,6 +30,19 @@ def test_undeclared_symbol_is_named():
         ro.ConstraintSet(q).add_inequality("wall", q[0] - y)
 
 
+def test_a_second_symbol_with_the_same_name_is_called_that():
+    """SX.sym('q', 3) twice gives two symbols both named q_0..q_2; the error must not read 'undeclared q_0'."""
+    q, p = ca.SX.sym("q", 3), ca.SX.sym("p")
+    cs = ro.ConstraintSet(q, p=p)
+    other_q = ca.SX.sym("q", 3)
+    with pytest.raises(ConstraintDefinitionError) as info:
+        cs.add_inequality("reach", ca.sumsqr(other_q) - p)
+    message = str(info.value)
+    assert "'reach'" in message and "names are the same" in message and "q (q_0, q_1, q_2)" in message
+    assert "cs.q" in message and "cs.p" not in message       # p is the set's own, so it is not blamed
+    assert "reach" not in cs.names
+
+
 def test_duplicate_name_is_rejected():
     q = ca.SX.sym("q", 2)
     cs = ro.ConstraintSet(q)
@@ -74,6 +87,40 @@ def test_empty_band_names_constraint_and_smallest_tolerance():
     assert err.value.constraint == "height"
     assert err.value.min_tolerance == pytest.approx(0.01 * 2.575829, rel=1e-6)
     assert isinstance(err.value, ValueError)
+
+
+def test_empty_band_lists_every_measures_minimum_and_what_tolerance_zero_means():
+    """One error answers which tolerance each measure accepts, so the user does not try three times."""
+    q = ca.SX.sym("q", 2)
+    cs = ro.ConstraintSet(q)
+    cs.add_equality("height", q[0] - 0.1, noise=ro.Gaussian(0.0, 0.01), tolerance=0.02)
+    with pytest.raises(EmptyBandError) as err:
+        cs.tighten(eta=0.99, risk="var")
+    listed = err.value.min_tolerances
+    assert set(listed) == {"var", "cvar", "exact", "cantelli"}
+    for measure, value in listed.items():
+        assert value == pytest.approx(float(ro.risk.minimum_tolerance(0.01, 0.99, measure)), rel=1e-12)
+        assert f"{measure} {value:.6g}" in str(err.value)
+    # each listed minimum is accepted by its own measure
+    for measure, value in listed.items():
+        cs2 = ro.ConstraintSet(q)
+        cs2.add_equality("height", q[0] - 0.1, noise=ro.Gaussian(0.0, 0.01), tolerance=value)
+        lo, hi = cs2.tighten(eta=0.99, risk=measure).bounds["height"]
+        assert lo <= hi
+    assert "tolerance=0" in str(err.value) and "mean surface" in str(err.value)
+
+
+def test_numbers_in_messages_are_shown_as_passed():
+    q = ca.SX.sym("q", 2)
+    with pytest.raises(ConstraintDefinitionError) as err:
+        ro.ConstraintSet(q).add_equality("height", q[0], tolerance=np.float64(-0.01))
+    assert "got -0.01" in str(err.value) and "float64" not in str(err.value)
+    with pytest.raises(InvalidParameterError) as err:
+        ro.risk.check_eta(np.asarray(1.5))
+    assert str(err.value).endswith("got 1.5")
+    with pytest.raises(InvalidParameterError) as err:
+        ro.Gaussian(0.0, np.float64(-0.01))
+    assert str(err.value).endswith("got -0.01")
 
 
 def test_unknown_risk_and_per_constraint_eta():

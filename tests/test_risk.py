@@ -571,6 +571,22 @@ def test_empirical_empty_band_and_min_tolerance(measure):
         risk.empirical_equality_band(s, 0.99, err.min_tolerance * (1 - 1e-9), measure)
 
 
+def test_empirical_empty_band_lists_every_measure():
+    s = np.random.default_rng(12).normal(0.3, 0.05, 5000)
+    with pytest.raises(EmptyBandError) as info:
+        risk.empirical_equality_band(s, 0.99, 0.01, "var", name="table_height")
+    listed = info.value.min_tolerances
+    assert set(listed) == {"var", "cvar", "exact", "cantelli"}
+    assert listed["var"] == info.value.min_tolerance
+    # cvar from the same samples; exact and cantelli from their moments, as Samples tightens them
+    lo, hi = risk.empirical_equality_band(s, 0.99, 0.0, "cvar")
+    assert listed["cvar"] == pytest.approx((hi - lo) / 2, rel=1e-12)
+    std = np.std(s, ddof=1)
+    assert listed["cantelli"] == pytest.approx(std / math.sqrt(0.01), rel=1e-12)
+    assert listed["exact"] == pytest.approx(float(risk.minimum_tolerance(std, 0.99, "exact")), rel=1e-12)
+    assert all(f"{m} {v:.6g}" in str(info.value) for m, v in listed.items())
+
+
 def test_empirical_min_tolerance_always_works():
     """Rounding must not turn 'the smallest tolerance that works' into one that does not."""
     for seed in range(200):
