@@ -125,13 +125,23 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("codegen", help="export a constraint set's C code from a Python file that defines it",
                        description="FILE.py must define `manifold` (a ConstraintManifold) or `constraints` "
                                    "(a ConstraintSet, tightened here with --eta/--risk). The file is executed.")
-    c.add_argument("file", type=Path)
-    c.add_argument("--out", type=Path, default=Path("generated"))
-    c.add_argument("--name", default="roscom_manifold")
-    c.add_argument("--eta", type=float, default=0.99)
-    c.add_argument("--risk", choices=RISKS, default="cvar")
+    c.add_argument("file", type=Path, metavar="FILE.py",
+                   help="Python file defining `manifold` or `constraints`; it is executed, so name only files "
+                        "you trust")
+    c.add_argument("--out", type=Path, default=Path("generated"),
+                   help="folder for the C files; nothing is written outside it (default generated)")
+    c.add_argument("--name", default="roscom_manifold",
+                   help="base name of NAME.c and NAME.h, and prefix of nothing else (default roscom_manifold)")
+    c.add_argument("--eta", type=float, default=0.99,
+                   help="safety probability when FILE.py defines `constraints` (default 0.99); "
+                        "ignored for a `manifold`, which is already tightened")
+    c.add_argument("--risk", choices=RISKS, default="cvar",
+                   help="tightening when FILE.py defines `constraints` (default cvar); ignored for a `manifold`")
     c.add_argument("--example", default=None, metavar="FUNCTION",
-                   help="also write a standalone controller (main.c, Makefile) calling FUNCTION")
+                   help="also write a standalone controller (main.c, Makefile) calling FUNCTION, one of "
+                        "velocity_map, acceleration_map, discrete_velocity_map, discrete_acceleration_map, "
+                        "manifold_constraint, manifold_jacobian, constraint_values, constraint_rows, "
+                        "viability_rows")
     return parser
 
 

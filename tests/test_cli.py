@@ -105,3 +105,21 @@ def test_codegen_command_exports_c_from_a_python_file(tmp_path):
     empty.write_text("x = 1\n")
     assert main(["codegen", str(empty), "--out", str(out)]) == 2
     assert main(["codegen", str(tmp_path / "absent.py")]) == 1
+
+
+def test_codegen_help_explains_every_option_and_lists_the_functions(capsys):
+    """Each argument has help text, and --example's list is exactly the manifold's Functions."""
+    import casadi as ca
+
+    import roscom_opt as ro
+
+    with pytest.raises(SystemExit):
+        main(["codegen", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for option in ("FILE.py", "--out", "--name", "--eta", "--risk", "--example"):
+        assert len(text.split(f"{option} ")[-1].split("--")[0]) > 25, f"{option} has no help text"
+    q = ca.SX.sym("q", 2)
+    cs = ro.ConstraintSet(q)
+    cs.add_inequality("floor", -q[1])
+    listed = text.split("calling FUNCTION, one of ")[1].split(" ")
+    assert {name.strip(",") for name in listed} == set(cs.tighten().functions)
