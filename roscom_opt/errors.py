@@ -54,6 +54,21 @@ class StateError(RoscomError, ValueError):
     """A state, measurement or parameter passed to the layer has the wrong size or is not finite."""
 
 
+class StartOutsideError(StateError):
+    """An episode starts outside the tightened set and the layer was asked to be strict.
+
+    ``excess`` maps each violated row's label to how far past its bound it starts.
+    """
+
+    def __init__(self, message: str, excess: dict[str, float]):
+        super().__init__(message)
+        self.excess = dict(excess)
+
+
+class StartOutsideWarning(RuntimeWarning):
+    """An episode starts outside the tightened set; error correction will bring it back."""
+
+
 class QPSolverError(RoscomError, RuntimeError):
     """The QP projection could not be set up or solved and no fallback was allowed."""
 

@@ -16,9 +16,11 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from .errors import ActionError, CompilerNotFoundError, CodegenError, InvalidParameterError, QPSolverError, StateError
-from .manifold import ConstraintManifold
+from .errors import (ActionError, CodegenError, CompilerNotFoundError, InvalidParameterError, QPSolverError,
+                     StartOutsideError, StartOutsideWarning, StateError)
+from .discrete import DISCRETISATIONS
 from .fastcall import BoundFunction
+from .manifold import ConstraintManifold
 from .qp import ProjectionQP
 from .tangent import null_space_svd, procrustes_align
 
@@ -26,6 +28,7 @@ LEVELS = ("velocity", "acceleration")
 MODES = ("nullspace", "qp")
 FALLBACKS = ("nullspace", "stop", "raise")
 BASIS_TOLERANCE = 1e-9
+START_TOLERANCE = 1e-9  # a start this close to a bound counts as on it (round-off of the rows)
 
 
 def _limit(value, n: int, name: str) -> np.ndarray:
@@ -54,6 +57,10 @@ class SafetyLayer:
     action_scale: multiplies ``alpha``; by default the largest finite command limit.
     compiled: ``True`` compiles the Functions to C (raises without a compiler), ``False`` keeps the
         interpreted CasADi path, ``"auto"`` compiles when a compiler exists and warns otherwise.
+    discretisation: ``"discrete"`` (default) makes the command consistent with the sampled plant
+        (``q+ = q + dt u``, or the zero-order-hold double integrator): every tightened inequality
+        holds at every sample whenever the box leaves room (``roscom_opt.discrete``);
+        ``"euler"`` is the paper's continuous-time map, kept to reproduce its experiments.
     qp_solver, qp_gamma, qp_fallback: QP mode backend, inequality decay rate, and what a failed
         solve returns: the null-space command, a stop, or a :class:`QPSolverError`. The default
         backend is DAQP (persistent, warm-started): on the 7-joint arm's QPs it was 5.2x faster
@@ -64,16 +71,21 @@ class SafetyLayer:
     def __init__(self, manifold: ConstraintManifold, dt: float, level: str = "velocity", mode: str = "nullspace",
                  K_c: float = 10.0, K_v: float = 20.0, velocity_limit=None, acceleration_limit=None,
                  action_scale=None, compiled="auto", qp_solver: str = "daqp", qp_gamma: float | None = None,
-                 qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9):
+                 qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9, discretisation: str = "discrete"):
         if not isinstance(manifold, ConstraintManifold):
             raise InvalidParameterError(f"manifold must be a ConstraintManifold (from ConstraintSet.tighten), got {type(manifold).__name__}")
-        for name, value, allowed in (("level", level, LEVELS), ("mode", mode, MODES), ("qp_fallback", qp_fallback, FALLBACKS)):
+        for name, value, allowed in (("level", level, LEVELS), ("mode", mode, MODES), ("qp_fallback", qp_fallback, FALLBACKS),
+                                     ("discretisation", discretisation, DISCRETISATIONS)):
             if value not in allowed:
                 raise InvalidParameterError(f"{name} must be one of {allowed}, got {value!r}")
         for name, value in (("dt", dt), ("K_c", K_c), ("K_v", K_v)):
             if not np.isfinite(value) or value <= 0:
                 raise InvalidParameterError(f"{name} must be finite and > 0, got {value!r}")
         self.manifold, self.level, self.mode = manifold, level, mode
+        self.discretisation = discretisation
+        self._discrete = discretisation == "discrete"
+        self._map_name = ("discrete_" if self._discrete else "") + f"{level}_map"
+        self._rows_name = "constraint_rows" if level == "velocity" else "viability_rows"
         self.dt = float(dt)
         m = manifold
         self.nq, self.action_dim = m.nq, m.tangent_dim
@@ -95,12 +107,15 @@ class SafetyLayer:
             self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
         self.diagnostics = {"rank_deficient": False, "smallest_pivot": np.inf, "basis_resets": 0,
-                            "qp_status": None, "qp_fallbacks": 0, "steps": 0}
+                            "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0}
         self._ready = False
 
     # ----- set-up ------------------------------------------------------------
     def _select_functions(self, compiled) -> dict[str, ca.Function]:
-        fns = self.manifold.functions
+        # Only what this layer calls is compiled: the maps of other levels and discretisations would
+        # multiply the compile time (tens of seconds on a 7-joint arm) for nothing.
+        every = self.manifold.functions
+        fns = {name: every[name] for name in (self._map_name, "manifold_jacobian", self._rows_name, "constraint_rows")}
         if compiled is False:
             return fns
         from .codegen import compile_functions
@@ -123,18 +138,19 @@ class SafetyLayer:
         self._alpha = np.zeros(k)
         self._N_prev = np.zeros(nz * k)
         self._N_view = self._N_prev.reshape(k, nz).T  # column-major, as CasADi stores it
+        self._psi_prev = np.zeros(m.n_rows)
         inputs = {"q": self._q, "s": self._s, "x": self._x, "p": self._p, "r": m.offsets, "dx": self._dx,
                   "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([float(K_c)]),
                   "K_v": np.array([float(K_v)]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
-                  "dt": np.array([self.dt]), "dq": self._dq}
-        name = "velocity_map" if self.level == "velocity" else "acceleration_map"
-        self._map = BoundFunction(self._functions[name], inputs)
+                  "dt": np.array([self.dt]), "dq": self._dq, "psi_prev": self._psi_prev}
+        self._map = BoundFunction(self._functions[self._map_name], inputs)
         self._jac = BoundFunction(self._functions["manifold_jacobian"], inputs)
-        rows = "constraint_rows" if self.level == "velocity" else "viability_rows"
-        self._rows = BoundFunction(self._functions[rows], inputs)
+        self._rows = BoundFunction(self._functions[self._rows_name], inputs)
+        self._positions = BoundFunction(self._functions["constraint_rows"], inputs)
         out = self._map.out
         self._u = out["u"]
         self._J_q = out["J_q"].reshape(m.nq, m.n_rows).T
+        self._slack_rows = np.array([i for i, row in enumerate(m.rows) if row.has_slack], dtype=int)
 
     @property
     def outputs(self) -> dict[str, np.ndarray]:
@@ -149,24 +165,39 @@ class SafetyLayer:
         return self._s
 
     # ----- per episode ------------------------------------------------------
-    def reset(self, q0, dq0=None, x=None, p=None, dx=None) -> None:
+    def reset(self, q0, dq0=None, x=None, p=None, dx=None, strict: bool = False) -> None:
         """Start an episode at the state: slack from the state, a fresh SVD tangent basis.
 
-        A state outside the tightened inequalities gets zero slack there, and
-        error correction brings it back; ``diagnostics["start_violation"]``
-        says by how much it started outside.
+        A start outside the tightened inequalities (beyond ``START_TOLERANCE``)
+        warns with :class:`~roscom_opt.errors.StartOutsideWarning`, naming each
+        row and its excess, or raises :class:`~roscom_opt.errors.StartOutsideError`
+        with ``strict=True``. Otherwise that row gets zero slack and error
+        correction brings it back at rate ``K_c``; ``diagnostics["start_violation"]``
+        holds the largest excess.
         """
         m = self.manifold
         self._copy_state(q0, dq0, x, dx, p)
+        self._positions.trigger()
+        positions = self._positions.out["rows"]
+        outside = {m.rows[i].label: float(positions[i]) for i in self._slack_rows if positions[i] > START_TOLERANCE}
+        if outside:
+            listed = ", ".join(f"{label} by {excess:.3g}" for label, excess in outside.items())
+            message = f"the start is outside the tightened set: {listed}"
+            if strict:
+                raise StartOutsideError(message, outside)
+            warnings.warn(message + "; error correction brings it back at rate K_c", StartOutsideWarning, stacklevel=2)
         self._rows.trigger()
         rows = self._rows.out["rows"]
         self._s[:] = m.slack_from_rows(rows)
-        slack_rows = [i for i, row in enumerate(m.rows) if row.has_slack]
+        # The sampled viability starts at the continuous one: zero on a slack row inside, its excess outside.
+        self._psi_prev[:] = rows
+        self._psi_prev[self._slack_rows] = np.maximum(rows[self._slack_rows], 0.0)
         self._jac.trigger()
         J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
         self._N_view[...] = null_space_svd(J_z, self.action_dim)
         self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
-                                start_violation=float(max(0.0, rows[slack_rows].max(initial=0.0))))
+                                predicted_excess=0.0,
+                                start_violation=float(max(0.0, positions[self._slack_rows].max(initial=0.0))))
         self._ready = True
 
     # ----- per step ---------------------------------------------------------
@@ -183,6 +214,8 @@ class SafetyLayer:
         self._copy_state(q, dq, x, dx, p)
         self._map.trigger()
         out = self._map.out
+        if self._discrete:
+            self._s[:] = out["s_sync"]  # the slack the map used, synchronised where it claimed too much room
         if out["basis_defect"][0] > BASIS_TOLERANCE:
             self._reinitialise_basis()
         u = self._u
@@ -195,9 +228,16 @@ class SafetyLayer:
         d["steps"] += 1
         self._N_prev[:] = out["N"]
         command = u[:self.nq].copy()
+        if self._discrete:
+            d["predicted_excess"] = out["predicted_excess"][0]
         if self._qp is not None:
             command = self._project(command)
         self._s += self.dt * u[self.nq:]
+        if self._discrete and self.level == "acceleration":
+            self._psi_prev[:] = out["psi"]
+            if self._qp is not None:
+                # The projection moved the command: the viability it reaches moves with it, to first order.
+                self._psi_prev += 0.5 * self.dt * (self._J_q @ (command - u[:self.nq]))
         return command
 
     def _copy_state(self, q, dq, x, dx, p) -> None:
@@ -225,20 +265,25 @@ class SafetyLayer:
         self._map.trigger()
 
     def _project(self, u_ref: np.ndarray) -> np.ndarray:
-        out, m = self._map.out, self.manifold
+        out = self._map.out
         J_q, g, J_x_dx = self._J_q, out["g_rows"], out["J_x_dx"]
+        gamma = self.qp_gamma
         if self.level == "velocity":
             A = J_q
-            shift = J_x_dx
+            if self._discrete:
+                # Rows linearised at the sampled prediction of u_ref, not at the current state:
+                # e(q + dt u) ~ e_next + dt J (u - u_ref) <= (1 - gamma dt) e.
+                b = A @ u_ref + ((1.0 - gamma * self.dt) * g - out["e_next"]) / self.dt
+            else:
+                b = -gamma * g - J_x_dx
             lo, hi = -self.velocity_limit, self.velocity_limit
         else:
             A = J_q * self.dt
-            shift = J_x_dx + J_q @ self._dq
+            b = -gamma * g - J_x_dx - J_q @ self._dq
             lo = np.maximum(-self.acceleration_limit, (-self.velocity_limit - self._dq) / self.dt)
             hi = np.minimum(self.acceleration_limit, (self.velocity_limit - self._dq) / self.dt)
         eq, ineq = self._eq_rows, self._in_rows
-        result = self._qp.solve(u_ref, A[eq], -self.qp_gamma * g[eq] - shift[eq],
-                                A[ineq], -self.qp_gamma * g[ineq] - shift[ineq], lo, hi)
+        result = self._qp.solve(u_ref, A[eq], b[eq], A[ineq], b[ineq], lo, hi)
         self.diagnostics["qp_status"] = result.status
         if result.success:
             return result.u.copy()

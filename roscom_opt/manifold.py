@@ -21,6 +21,7 @@ import numpy as np
 from . import risk
 from .errors import ConstraintDefinitionError, InvalidParameterError
 from .noise import Gaussian, NoiseModel
+from .discrete import chord_command, row_excess, synchronised_slack
 from .tangent import DampedPseudoInverse, aligned_basis_sym, box_share_sym
 
 RISKS = ("var", "cvar", "cantelli", "exact", "none")
@@ -56,6 +57,12 @@ class Slack:
 
     def h(self, s):
         return 0.5 * s * s if self.kind == "square" else ca.exp(self.beta * s)
+
+    def inverse_sym(self, value):
+        """The non-negative slack with ``h(s) = value`` for ``value >= 0`` (exp: floored at 1e-12), symbolic."""
+        if self.kind == "square":
+            return ca.sqrt(2.0 * value)
+        return ca.log(ca.fmax(value, 1e-12)) / self.beta
 
     def inverse(self, value: np.ndarray) -> np.ndarray:
         """The slack that makes ``h(s) = value`` for ``value >= 0`` (clipped where negative)."""
@@ -165,22 +172,28 @@ class ConstraintManifold:
     def _build(self) -> dict[str, ca.Function]:
         cs = self.constraint_set
         q, x, p = cs.q, cs.x, cs.p
+        nq = self.nq
         s = ca.SX.sym("s", self.n_slack)
         r = ca.SX.sym("r", self.n_rows)
         exprs = ca.vertcat(*[c.expr for c in cs])
         index = {name: i for i, name in enumerate(cs.names)}
-        rows, j = [], 0
-        for i, row in enumerate(self.rows):
-            value = row.sign * exprs[index[row.constraint]] - r[i]
-            if row.has_slack:
-                value = value + self.slack.h(s[j])
-                j += 1
-            rows.append(value)
-        c = ca.vertcat(*rows)
+        # The slack-free rows e (``g - b`` or ``f - target``); c adds h(s) on the slack rows.
         g_rows = ca.vertcat(*[row.sign * exprs[index[row.constraint]] for row in self.rows]) - r
+        slack_rows = [i for i, row in enumerate(self.rows) if row.has_slack]
+        slack_mask = [row.has_slack for row in self.rows]
+
+        def h_rows(slack):
+            values = [ca.SX(0.0)] * self.n_rows
+            for j, i in enumerate(slack_rows):
+                values[i] = self.slack.h(slack[j])
+            return ca.vertcat(*values)
+
+        c = g_rows + h_rows(s)
         z = ca.vertcat(q, s)
         J_z, J_x = ca.jacobian(c, z), ca.jacobian(c, x)
-        J_q = J_z[:, :self.nq]
+        # Inner Functions, called on symbols: the same rows evaluated at a predicted or re-synchronised state.
+        e_fn = ca.Function("e", [q, x, p, r], [g_rows])
+        jac_fn = ca.Function("jacobians", [q, s, x, p, r], [J_z, J_x])
         dx = ca.SX.sym("dx", self.nx)
         base_in = [q, s, x, p, r]
         base_names = ["q", "s", "x", "p", "r"]
@@ -189,54 +202,107 @@ class ConstraintManifold:
             "manifold_constraint": _function("manifold_constraint", base_in, [c], base_names, ["c"]),
             "manifold_jacobian": _function("manifold_jacobian", base_in, [J_z, J_x], base_names, ["J_z", "J_x"]),
         }
-        k = self.tangent_dim
-        pinv = DampedPseudoInverse(J_z, self.rank_tol)
-        N_prev = ca.SX.sym("N_prev", self.nz, k)
-        alpha = ca.SX.sym("alpha", k)
-        N, defect = aligned_basis_sym(pinv, N_prev)
-        tangent = N @ alpha
-        K_c = ca.SX.sym("K_c")
-        v_max = ca.SX.sym("v_max", self.nq)
-        diag_out = [N, c, g_rows, J_q, J_x @ dx, pinv.smallest_pivot, defect]
+        N_prev = ca.SX.sym("N_prev", self.nz, self.tangent_dim)
+        alpha = ca.SX.sym("alpha", self.tangent_dim)
+        K_c, K_v, dt = ca.SX.sym("K_c"), ca.SX.sym("K_v"), ca.SX.sym("dt")
+        v_max, a_max = ca.SX.sym("v_max", nq), ca.SX.sym("a_max", nq)
+        dq = ca.SX.sym("dq", nq)
         diag_names = ["N", "c", "g_rows", "J_q", "J_x_dx", "smallest_pivot", "basis_defect"]
+        discrete_names = ["s_sync", "e_next", "predicted_excess"]
 
-        correction = -pinv.apply(K_c * c + J_x @ dx)
-        u = self._boxed(correction, tangent, -v_max, v_max)
-        fns["velocity_map"] = _function(
-            "velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max], [u] + diag_out,
-            base_names + ["dx", "N_prev", "alpha", "K_c", "v_max"], ["u"] + diag_names)
+        def tangent_at(slack):
+            Jz, Jx = jac_fn(q, slack, x, p, r)
+            pinv = DampedPseudoInverse(Jz, self.rank_tol)
+            N, defect = aligned_basis_sym(pinv, N_prev)
+            return Jz[:, :nq], Jx, pinv, N, defect
+
+        # Velocity level: [dq; ds] = N alpha - J^+ (K_c c + J_x dx).
+        for discrete in (False, True):
+            slack = synchronised_slack(s, g_rows[slack_rows], self.slack) if discrete else s
+            c_now = g_rows + h_rows(slack)
+            J_q, Jx, pinv, N, defect = tangent_at(slack)
+            tangent = N @ alpha
+            correction = -pinv.apply(K_c * c_now + Jx @ dx)
+            beta = box_share_sym(correction[:nq], tangent[:nq], -v_max, v_max)
+            diag = [N, c_now, g_rows, J_q, Jx @ dx, pinv.smallest_pivot, defect]
+            names_in = base_names + ["dx", "N_prev", "alpha", "K_c", "v_max"]
+            if not discrete:
+                u = _clipped(correction + beta * tangent, nq, -v_max, v_max)
+                fns["velocity_map"] = _function("velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max],
+                                                [u] + diag, names_in, ["u"] + diag_names)
+                continue
+
+            def predicted(u, slack=slack):
+                return e_fn(q + dt * u[:nq], x + dt * dx, p, r), slack + dt * u[nq:]
+
+            def residual(u, c_now=c_now, predicted=predicted):
+                e_next, s_next = predicted(u)
+                return e_next + h_rows(s_next) - (1 - K_c * dt) * c_now
+
+            def jacobian(u, slack=slack):
+                return jac_fn(q + dt * u[:nq], slack + dt * u[nq:], x + dt * dx, p, r)[0]
+
+            u = chord_command(correction, tangent, beta, residual, jacobian, pinv, dt, nq, -v_max, v_max)
+            e_next, _ = predicted(u)
+            excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * c_now), residual(u), slack_mask)
+            fns["discrete_velocity_map"] = _function(
+                "discrete_velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max, dt],
+                [u] + diag + [slack, e_next, excess], names_in + ["dt"], ["u"] + diag_names + discrete_names)
 
         # Acceleration level (the reference ATACOM): the slack sits on the viability
-        # constraint psi = J_q dq + J_x dx + K_c * row + h(s), so that psi = 0 makes
+        # constraint psi = J_q dq + J_x dx + K_c * e + h(s), so that psi = 0 makes
         # every row decay at rate K_c; psi has the same Jacobian [J_q, diag h'(s)]
         # in (dq, s) as c has in (q, s), so the tangent basis above serves both.
-        dq = ca.SX.sym("dq", self.nq)
-        K_v, a_max, dt = ca.SX.sym("K_v"), ca.SX.sym("a_max", self.nq), ca.SX.sym("dt")
-        viability_free = J_q @ dq + J_x @ dx + K_c * g_rows
-        psi = viability_free + (c - g_rows)
+        J_q, Jx, pinv, N, defect = tangent_at(s)
+        viability_free = J_q @ dq + Jx @ dx + K_c * g_rows
+        psi = viability_free + h_rows(s)
         drift = ca.jacobian(psi, ca.vertcat(q, x)) @ ca.vertcat(dq, dx)
         correction = -pinv.apply(K_v * psi + drift)
         lo = ca.fmax(-a_max, (-v_max - dq) / dt)
         hi = ca.fmin(a_max, (v_max - dq) / dt)
-        a = self._boxed(correction, tangent, lo, hi)
-        diag_out[1] = psi
-        fns["acceleration_map"] = _function(
-            "acceleration_map",
-            base_in + [dq, dx, N_prev, alpha, K_c, K_v, v_max, a_max, dt], [a] + diag_out,
-            base_names + ["dq", "dx", "N_prev", "alpha", "K_c", "K_v", "v_max", "a_max", "dt"],
-            ["u"] + diag_names)
+        tangent = N @ alpha
+        beta = box_share_sym(correction[:nq], tangent[:nq], lo, hi)
+        diag = [N, psi, g_rows, J_q, Jx @ dx, pinv.smallest_pivot, defect]
+        acc_in = base_in + [dq, dx, N_prev, alpha, K_c, K_v, v_max, a_max, dt]
+        acc_names = base_names + ["dq", "dx", "N_prev", "alpha", "K_c", "K_v", "v_max", "a_max", "dt"]
+        fns["acceleration_map"] = _function("acceleration_map", acc_in, [_clipped(correction + beta * tangent, nq, lo, hi)]
+                                            + diag, acc_names, ["u"] + diag_names)
+        psi_prev = ca.SX.sym("psi_prev", self.n_rows)
+
+        def sampled_viability(u):
+            """psi_k of the step under the zero-order hold, and the rows at the next sample.
+
+            The slack term is taken at the end of the step: at its middle, a Newton step that zeroes it
+            would send the end slack to minus its start (s+ = 2 s_mid - s), and the slack would flip sign
+            and grow from step to step.
+            """
+            e_next = e_fn(q + dt * dq + 0.5 * dt ** 2 * u[:nq], x + dt * dx, p, r)
+            return (e_next - (1 - K_c * dt) * g_rows) / dt + h_rows(s + dt * u[nq:]), e_next
+
+        def viability_residual(u):
+            return sampled_viability(u)[0] - (1 - K_v * dt) * psi_prev
+
+        def viability_jacobian(u):
+            # d psi_k / d(a, ds) = dt [J_q / 2, diag h'(s+)]: in units of dt / 2, the slack column counts twice.
+            J_next = jac_fn(q + dt * dq + 0.5 * dt ** 2 * u[:nq], s + dt * u[nq:], x + dt * dx, p, r)[0]
+            return ca.horzcat(J_next[:, :nq], 2.0 * J_next[:, nq:])
+
+        u = chord_command(correction, tangent, beta, viability_residual, viability_jacobian, pinv, 0.5 * dt, nq,
+                          lo, hi)
+        psi_next, e_next = sampled_viability(u)
+        excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * g_rows), dt * viability_residual(u), slack_mask)
+        # A slack row's viability is remembered no higher than 0: where the box cut a step short, the next
+        # step is asked to return (e_{k+1} <= (1 - K_c dt) e_k), not allowed to go on rising.
+        psi_memory = ca.vertcat(*[ca.fmin(psi_next[i], 0.0) if has else psi_next[i]
+                                  for i, has in enumerate(slack_mask)])
+        fns["discrete_acceleration_map"] = _function(
+            "discrete_acceleration_map", acc_in + [psi_prev], [u] + diag + [s, e_next, excess, psi_memory],
+            acc_names + ["psi_prev"], ["u"] + diag_names + discrete_names + ["psi"])
         fns["constraint_rows"] = _function("constraint_rows", [q, x, p, r], [g_rows], ["q", "x", "p", "r"], ["rows"])
         fns["viability_rows"] = _function(
             "viability_rows", [q, x, p, r, dq, dx, K_c], [viability_free],
             ["q", "x", "p", "r", "dq", "dx", "K_c"], ["rows"])
         return fns
-
-    def _boxed(self, correction, tangent, lo, hi):
-        """Scale the action into the joint box, slack rates alike; clip where correction alone leaves it."""
-        nq = self.nq
-        beta = box_share_sym(correction[:nq], tangent[:nq], lo, hi)
-        u = correction + beta * tangent
-        return ca.vertcat(ca.fmin(ca.fmax(u[:nq], lo), hi), u[nq:])
 
     # ----- numeric helpers for set-up ---------------------------------------
     def slack_from_rows(self, rows: np.ndarray) -> np.ndarray:
@@ -264,8 +330,17 @@ class ConstraintManifold:
 
 
 def _function(name, inputs, outputs, names_in, names_out) -> ca.Function:
-    """A Function with dense outputs, so that callers bind plain column-major arrays."""
-    return ca.Function(name, inputs, [ca.densify(o) for o in outputs], names_in, names_out)
+    """A Function with dense outputs, so that callers bind plain column-major arrays.
+
+    Common subexpressions are merged: the discrete maps evaluate the same rows at
+    several predicted states, and the Euler and discrete maps share their prefix.
+    """
+    return ca.Function(name, inputs, [ca.densify(o) for o in outputs], names_in, names_out, {"cse": True})
+
+
+def _clipped(u: ca.SX, nq: int, lo: ca.SX, hi: ca.SX) -> ca.SX:
+    """The joint part of ``[command; slack rates]`` clipped into its box (where correction alone leaves it)."""
+    return ca.vertcat(ca.fmin(ca.fmax(u[:nq], lo), hi), u[nq:])
 
 
 def _col(value, n: int) -> np.ndarray:

@@ -65,12 +65,18 @@ class DampedPseudoInverse:
     reported so that the caller can say that rank was lost.
     """
 
-    def __init__(self, J: ca.SX, rank_tol: float):
+    def __init__(self, J: ca.SX, rank_tol: float, damping: ca.SX | None = None):
         self.J = J
         JJt = J @ J.T
-        _, self.smallest_pivot = cholesky_sym(JJt)
-        damping = ca.fmax(0.0, rank_tol ** 2 - self.smallest_pivot ** 2)
+        if damping is None:
+            _, self.smallest_pivot = cholesky_sym(JJt)
+            damping = ca.fmax(0.0, rank_tol ** 2 - self.smallest_pivot ** 2)
+        self.damping = damping
         self._L, _ = cholesky_sym(JJt + damping * ca.SX.eye(J.size1()))
+
+    def at(self, J: ca.SX) -> "DampedPseudoInverse":
+        """The same construction for a nearby ``J`` (a predicted state), reusing this damping: one Cholesky."""
+        return DampedPseudoInverse(J, 0.0, self.damping)
 
     def apply(self, B: ca.SX) -> ca.SX:
         """``J^+ B``."""

@@ -5,7 +5,8 @@ import pytest
 
 import roscom_opt as ro
 from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, circle_set
-from roscom_opt.errors import ActionError, InvalidParameterError, QPSolverError, StateError
+from roscom_opt.errors import (ActionError, InvalidParameterError, QPSolverError, StartOutsideError,
+                               StartOutsideWarning, StateError)
 from roscom_opt.tangent import null_space_svd
 
 DT = 0.01
@@ -158,11 +159,23 @@ def test_reset_outside_constraints_is_reported_and_corrected():
     m = circle_set().tighten(0.99, "var")
     layer = ro.SafetyLayer(m, DT, velocity_limit=1.0)
     q = np.array([-0.6, -0.8])  # on the circle but below the tightened floor
-    layer.reset(q)
+    with pytest.warns(StartOutsideWarning, match=r"floor by 0\.41"):
+        layer.reset(q)
     assert layer.diagnostics["start_violation"] > 0.15
     for _ in range(300):
         q = q + DT * layer.command([0.0], q)
     assert -q[1] - 0.5 <= m.bounds["floor"][1] + 1e-3
+
+
+def test_strict_reset_outside_raises_naming_each_row():
+    m = arm_set().tighten(0.99, "cvar")
+    layer = ro.SafetyLayer(m, DT, velocity_limit=1.0)
+    wall = np.array([1.0])  # the wall moved to x = 1.0: the tip at x = 0.8 is past its tightened bound
+    p = wall - 0.25
+    with pytest.raises(StartOutsideError, match="wall by") as info:
+        layer.reset(ARM_Q0, None, ARM_X0, p, strict=True)
+    assert set(info.value.excess) == {"wall"} and info.value.excess["wall"] > 0.0
+    layer.reset(ARM_Q0, None, ARM_X0, ARM_P0, strict=True)  # inside: no error, no warning
 
 
 def test_qp_matches_reference_projection_and_reports_status():
@@ -180,7 +193,8 @@ def test_qp_matches_reference_projection_and_reports_status():
         if layer.diagnostics["qp_status"] != "reference feasible":
             J_q = out["J_q"].reshape(3, m.n_rows).T
             u_ref = out["u"][:3]
-            b = -layer.qp_gamma * out["g_rows"]
+            # The rows at the sampled prediction of u_ref: e(q + dt u) ~ e_next + dt J (u - u_ref) <= (1 - gamma dt) e.
+            b = J_q @ u_ref + ((1 - layer.qp_gamma * DT) * out["g_rows"] - out["e_next"]) / DT
             ref = minimize(lambda v: np.sum((v - u_ref) ** 2), u_ref, jac=lambda v: 2 * (v - u_ref),
                            constraints=[{"type": "ineq", "fun": lambda v: b - J_q @ v, "jac": lambda v: -J_q}],
                            bounds=[(-0.8, 0.8)] * 3, method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})

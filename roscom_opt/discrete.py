@@ -1,0 +1,90 @@
+"""Discrete-time consistency: the command that keeps the promise at the samples, not only in continuous time.
+
+The null-space maps hold ``dc/dt = -K_c c`` (velocity level) or the ``K_c``/``K_v``
+viability cascade (acceleration level) in continuous time. A controller samples:
+it applies ``u`` for ``dt`` and the state jumps along a curved manifold, so the
+rows drift by the robot's curvature, the square slack's own curvature
+``dt^2 ds^2 / 2`` and the motion of ``x``, and error correction removes only
+the fraction ``K_c dt`` of that per step (``docs/math.md``, "Discrete-time
+invariance").
+
+Here the map is made consistent with the exact plant:
+
+- **Sampled targets.** Velocity level, on every row of ``c(q, s)``:
+  ``c(z + dt u) = (1 - K_c dt) c(z)``. Acceleration level, with the ZOH double
+  integrator and ``e`` the slack-free rows: the sampled viability of the step
+  ``psi_k = (e(q_{k+1}) - (1 - K_c dt) e(q_k)) / dt + h(s_k + dt ds / 2)`` follows
+  ``psi_k = (1 - K_v dt) psi_{k-1}``, the Euler discretisation of the cascade.
+  Both imply the inequalities at every sample, because ``h >= 0``: at the
+  velocity level ``g(q+) - b = (1 - K_c dt) c - h(s+)``, at the acceleration
+  level ``e_{k+1} = (1 - K_c dt) e_k + dt (psi_k - h) <= (1 - K_c dt) e_k`` once
+  ``psi <= 0``.
+- **Newton and chord iterations** reach the target: each predicts the next sample
+  with the current command and subtracts ``J^+ r`` (scaled by the step's
+  sensitivity), with ``J`` factorised once at the Euler command's predicted state.
+  The correction lies in the row space of ``J``, so the tangent (action) part of
+  the command is left as it was, up to the turn of ``J`` within one step.
+- **The box** is honoured by shrinking the action's share after each correction,
+  never the correction; what the box still forbids is reported as the predicted
+  excess, not hidden.
+- **One-sided slack synchronisation** (velocity level): where the slack claims more
+  room than the measured state has (``g - b + h(s) > 0``, after a plant error or a
+  binding box), it is reset to the room there is; elsewhere the slack keeps its
+  own dynamics, so that a row at its bound can still leave it (a slack forced to
+  zero there would pin the state to the bound).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import casadi as ca
+
+from .tangent import DampedPseudoInverse, box_share_sym
+
+DISCRETISATIONS = ("discrete", "euler")
+# Measured on the air-hockey arm and the 7-joint arm at full speed (tests/test_discrete.py,
+# benchmarks/discrete_residual.py): the sampled residual falls by 1-3 orders of magnitude per
+# iteration, and three leave it below 1e-9 where two left up to 1e-7.
+CHORD_ITERATIONS = 3
+
+
+def chord_command(correction: ca.SX, tangent: ca.SX, beta: ca.SX, residual: Callable[[ca.SX], ca.SX],
+                  jacobian: Callable[[ca.SX], ca.SX], pinv: DampedPseudoInverse, sensitivity: ca.SX, nq: int,
+                  lo: ca.SX, hi: ca.SX, iterations: int = CHORD_ITERATIONS) -> ca.SX:
+    """The command ``w + beta * tangent`` after iterations that drive ``residual`` to zero.
+
+    ``residual(u)`` is the sampled target's residual of the command ``u``, and
+    ``sensitivity * jacobian(u)`` its derivative in ``u``. The derivative is
+    factorised once, at the Euler command's predicted state (a Newton step; the
+    current state's factor converges badly where a slack changes sign within the
+    step), and reused by the later iterations (chord steps), with the damping of
+    ``pinv``. The joint part is clipped into ``[lo, hi]`` at the end, which is
+    exact whenever the box left room.
+    """
+    w = correction
+    step = pinv.at(jacobian(w + beta * tangent))
+    for _ in range(iterations):
+        w = w - step.apply(residual(w + beta * tangent)) / sensitivity
+        beta = ca.fmin(beta, box_share_sym(w[:nq], tangent[:nq], lo, hi))
+    u = w + beta * tangent
+    return ca.vertcat(ca.fmin(ca.fmax(u[:nq], lo), hi), u[nq:])
+
+
+def synchronised_slack(s: ca.SX, slack_free: ca.SX, slack) -> ca.SX:
+    """Slack that claims no more room than the state has: ``h(s) <= max(-slack_free, 0)``, same sign."""
+    out = []
+    for j in range(s.numel()):
+        room = ca.fmax(-slack_free[j], 0.0)
+        claims_more = slack_free[j] + slack.h(s[j]) > 0
+        sign = ca.if_else(s[j] >= 0, 1.0, -1.0)
+        out.append(ca.if_else(claims_more, sign * slack.inverse_sym(room), s[j]))
+    return ca.vertcat(*out) if out else s
+
+
+def row_excess(slack_free_next: ca.SX, allowed: ca.SX, equality_residual: ca.SX, slack_mask) -> ca.SX:
+    """The largest predicted miss: an inequality row above what it may reach, or an equality off target."""
+    worst = ca.SX(0.0)
+    for i, has_slack in enumerate(slack_mask):
+        miss = slack_free_next[i] - allowed[i] if has_slack else ca.fabs(equality_residual[i])
+        worst = ca.fmax(worst, miss)
+    return worst
