@@ -1,6 +1,6 @@
 """SB3 PPO environment steps per second on the circle, with the safety wrapper and without.
 
-The project's own training pieces (``roscom_opt.experiments.training``): ``"ppo"`` (the bare task,
+The project's own training pieces (``roscom_opt.experiments.registry``): ``"ppo"`` (the bare task,
 its actions rescaled to [-1, 1]) and ``"roscom-ppo"`` (``make_safe_env``: ROSCOM, CVaR, the
 null-space layer), with Table I's PPO settings (``n_steps`` 500, batch 64, 10 epochs, a 32x32
 MLP, one torch thread, CPU). Each run learns ``--steps`` environment steps; runs alternate bare,
@@ -35,7 +35,7 @@ def one_run(algo: str, steps: int, n_steps: int, seed: int = 0) -> dict:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from roscom_opt.experiments.config import TrainConfig
-    from roscom_opt.experiments.training import algorithm_spec
+    from roscom_opt.experiments.registry import algorithm_spec
 
     config = TrainConfig.for_env("circle", algo=algo, seed=seed, n_steps=n_steps, total_steps=steps)
     torch.set_num_threads(config.torch_threads)

@@ -27,7 +27,9 @@ from pathlib import Path
 
 from .errors import CheckpointError, CodegenError, InvalidParameterError, MissingDependencyError
 from .experiments.config import LAYER_MODES, NOISE_MODES, RISKS, TrainConfig, read_config_file
-from .experiments.training import ALGORITHMS, DEMO_TOTAL_STEPS, ENVIRONMENTS, TrainingInterrupted
+from .experiments.demo import DEMO_TOTAL_STEPS
+from .experiments.registry import ALGORITHMS, ENVIRONMENTS
+from .experiments.training import TrainingInterrupted
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -176,7 +178,9 @@ def _train(args, parser: argparse.ArgumentParser) -> None:
 
 
 def _sweep(args, parser: argparse.ArgumentParser) -> int:
-    from .experiments.sweep import SweepInterrupted, default_sweep_dir, load_sweep, plan_sweep, run_sweep
+    from .experiments.backends import SweepInterrupted
+    from .experiments.sweep import plan_sweep, run_sweep
+    from .experiments.sweep_config import default_sweep_dir, load_sweep
 
     if args.workers is not None and args.workers <= 0:
         parser.error("--workers must be > 0")
@@ -202,7 +206,7 @@ def _sweep(args, parser: argparse.ArgumentParser) -> int:
         paths = plot_sweep(sweep_dir)
         print(f"wrote {len(paths)} figures to {paths[0].parent}" if paths else "no figures drawn")
     if args.export is not None:
-        from .experiments.sweep import export_sweep
+        from .experiments.sweep_record import export_sweep
 
         print(f"copied {len(export_sweep(sweep_dir, args.export))} files to {args.export}")
     if not result.ok:
@@ -213,7 +217,8 @@ def _sweep(args, parser: argparse.ArgumentParser) -> int:
 
 
 def _verify(args) -> None:
-    from .experiments.training import ENVIRONMENTS, load_run
+    from .experiments.evaluation import load_run
+    from .experiments.registry import ENVIRONMENTS
     from .verify import verify, write_report
     from .wrappers import make_safe_env
 
@@ -268,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "train":
             _train(args, parser)
         elif args.command == "evaluate":
-            from .experiments.training import evaluate_run, format_summary
+            from .experiments.evaluation import evaluate_run, format_summary
 
             if args.episodes is not None and args.episodes <= 0:
                 parser.error("--episodes must be > 0")
@@ -290,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
                 out = args.run_dirs[0] / "learning_curve.png" if single else Path("learning_curves.png")
             print(f"wrote {plot_runs(args.run_dirs, out, x=args.x)}")
         elif args.command == "demo":
-            from .experiments.training import run_demo
+            from .experiments.demo import run_demo
 
             if args.total_steps <= 0:
                 parser.error("--total-steps must be > 0")

@@ -1,9 +1,18 @@
-"""Shared constraint sets: the paper's circle, and a planar 3-link arm with several kinds of rows."""
+"""Shared constraint sets (the paper's circle, and a planar 3-link arm with several kinds of rows), and
+the trained runs and the smoke sweep that several experiments test modules read.
+
+The experiments fixtures are session-scoped, so that they train once however many modules use them,
+and import the training stack only when asked for, so that the core modules' tests do not load torch.
+"""
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
 
 import roscom_opt as ro
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def circle_set(std=0.05, mean=0.0):
@@ -54,3 +63,33 @@ def circle():
 @pytest.fixture
 def arm():
     return arm_set()
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory):
+    """Smoke runs of the three built-in algorithms on the circle: {algo: TrainResult}."""
+    from roscom_opt.experiments import TrainConfig, train
+
+    root = tmp_path_factory.mktemp("runs")
+    out = {}
+    for algo in ("roscom-ppo", "atacom-ppo", "ppo"):
+        # n_steps 500 (Table I), two rollouts; fewer SGD passes and eval episodes keep it quick.
+        config = TrainConfig.for_env("circle", algo=algo, seed=1, total_steps=1000, ppo_epochs=3,
+                                     epoch_eval_episodes=1, eval_episodes=2)
+        out[algo] = train(config, root / algo, progress=False, log=None, plot=(algo == "roscom-ppo"))
+    return out
+
+
+@pytest.fixture(scope="session")
+def smoke(tmp_path_factory):
+    """``configs/smoke.toml`` (2 algorithms x 2 seeds, 2 epochs of 200 steps, bare-task algorithms so that
+    each run takes seconds) swept once with the local backend: (config path, sweep folder). Tests that
+    change the sweep work on copies."""
+    from roscom_opt.cli import main
+
+    tmp = tmp_path_factory.mktemp("sweep")
+    config = tmp / "smoke.toml"
+    config.write_text((ROOT / "configs" / "smoke.toml").read_text())
+    sweep_dir = tmp / "local"
+    assert main(["sweep", str(config), "--out", str(sweep_dir), "--workers", "2", "--no-plot"]) == 0
+    return config, sweep_dir

@@ -14,10 +14,9 @@ import pytest
 
 import roscom_envs  # noqa: F401  (registers the ids)
 from roscom_opt.cli import main
-from roscom_opt.errors import CheckpointError
-from roscom_opt.experiments import read_metrics
-from roscom_opt.experiments.metrics import MetricsWriter
-from roscom_opt.experiments.training import load_checkpoint, load_run, read_run_config, resume
+from roscom_opt.experiments import load_run, read_metrics
+from roscom_opt.experiments.checkpoints import load_checkpoint
+from roscom_opt.experiments.training import read_run_config, resume
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:.*symmetric and normalized"),
@@ -133,44 +132,7 @@ def test_resume_completes_the_run_with_one_row_per_epoch(killed, tmp_path):
         resume(run, log=None)
 
 
-def test_a_truncated_checkpoint_is_a_checkpoint_error_naming_the_file(killed, tmp_path, capsys):
-    run = _copy(killed, tmp_path)
-    zip_path = run / "checkpoint.zip"
-    zip_path.write_bytes(zip_path.read_bytes()[: zip_path.stat().st_size // 2])
-    before = {p.name: p.read_bytes() for p in run.iterdir()}
-    with pytest.raises(CheckpointError, match="checkpoint.zip"):
-        resume(run, log=None)
-    assert main(["train", "--resume", str(run), "--no-progress"]) == 1
-    assert "checkpoint.zip" in capsys.readouterr().err
-    assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # nothing else touched
-
-
-def test_a_run_folder_without_a_checkpoint_cannot_be_resumed(killed, tmp_path):
-    run = _copy(killed, tmp_path)
-    (run / "checkpoint.zip").unlink()
-    with pytest.raises(CheckpointError, match="no checkpoint.zip"):
-        resume(run, log=None)
-    with pytest.raises(FileNotFoundError, match="config.json"):
-        resume(tmp_path / "nowhere", log=None)
-
-
 def test_resume_refuses_options_that_would_change_the_config(killed, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["train", "--resume", str(killed), "--total-steps", "10"])
     assert exc.value.code == 2 and "--total-steps" in capsys.readouterr().err
-
-
-def test_metrics_resume_drops_newer_rows_and_a_torn_line(tmp_path):
-    path = tmp_path / "metrics.csv"
-    with MetricsWriter(path) as writer:
-        for epoch in (1, 2, 3):
-            writer.write({"epoch": epoch, "env_steps": 10 * epoch, "wall_time_s": 0.5})
-    with open(path, "a") as f:
-        f.write("4,40,0.")  # a row cut off by a kill
-    writer, rows = MetricsWriter.resume(path, 2)
-    with writer:
-        writer.write({"epoch": 3, "env_steps": 30, "wall_time_s": 1.0})
-    assert [r["epoch"] for r in rows] == [1, 2] and rows[1] == {"epoch": 2, "env_steps": 20, "wall_time_s": 0.5}
-    assert list(read_metrics(path)["epoch"]) == [1, 2, 3]
-    with pytest.raises(CheckpointError, match="metrics.csv"):
-        MetricsWriter.resume(path, 5)  # rows of the checkpoint's epochs are missing

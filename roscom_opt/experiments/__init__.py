@@ -10,10 +10,12 @@ The command line is ``roscom`` (:mod:`roscom_opt.cli`).
 """
 from .config import TABLE_DEFAULTS, TrainConfig
 from .metrics import EPOCH_COLUMNS, aggregate, episode_metrics, evaluate_model, read_metrics, step_violation
+from .registry import ALGORITHMS, ENVIRONMENTS, AlgorithmSpec, EnvSpec, register_algorithm
 from . import baselines  # noqa: F401  (registers ppo-lag, cpo, pcpo)
 from .plots import plot_runs
-from .training import (ALGORITHMS, DEMO_TOTAL_STEPS, ENVIRONMENTS, AlgorithmSpec, EnvSpec, TrainResult,
-                       evaluate_run, load_run, register_algorithm, run_demo, train)
+from .training import TrainResult, train
+from .evaluation import evaluate_run, load_run
+from .demo import DEMO_TOTAL_STEPS, run_demo
 
 __all__ = [
     "ALGORITHMS", "DEMO_TOTAL_STEPS", "ENVIRONMENTS", "EPOCH_COLUMNS", "TABLE_DEFAULTS", "AlgorithmSpec", "EnvSpec",

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import TrainConfig
-from .training import AlgorithmSpec, make_bare_task, ppo_kwargs, register_algorithm
+from .registry import AlgorithmSpec, make_bare_task, ppo_kwargs, register_algorithm
 
 
 def _policy_kwargs(config: TrainConfig) -> dict[str, Any]:

@@ -21,7 +21,9 @@ from typing import Sequence
 
 import numpy as np
 
+from .checkpoints import run_state
 from .metrics import read_metrics
+from .sweep_record import read_sweep
 
 
 
@@ -310,8 +312,6 @@ def plot_circle_bands(out: str | Path, std: float = 0.05, mean: float = 0.0, eta
 def sweep_groups(sweep_dir: str | Path, completed_only: bool = True) -> dict[tuple[str, str], list[Path]]:
     """``{(env, algorithm label): [run folders]}`` of a sweep folder, from its ``sweep.json``
     (only the completed runs unless ``completed_only`` is False; then any run with metrics.csv)."""
-    from .sweep import read_sweep, run_state
-
     sweep_dir = Path(sweep_dir)
     record = read_sweep(sweep_dir)
     groups: dict[tuple[str, str], list[Path]] = {}
@@ -328,8 +328,6 @@ def sweep_groups(sweep_dir: str | Path, completed_only: bool = True) -> dict[tup
 def final_table(sweep_dir: str | Path, confidence: float = 0.95) -> dict:
     """Final J and c_avg (the runs' ``summary.json``: deterministic evaluation of the final policy) per
     comparison, env and algorithm: mean, Student-t half-width and the number of seeds."""
-    from .sweep import read_sweep
-
     sweep_dir = Path(sweep_dir)
     record = read_sweep(sweep_dir)
     groups = sweep_groups(sweep_dir)
@@ -408,8 +406,6 @@ def plot_sweep(sweep_dir: str | Path, out: str | Path | None = None, bounds: boo
     curve figure per comparison and task (``<env>_<a>_vs_<b>.png``), the final-metrics table
     (``final.md``, ``final.json``) and, with ``bounds``, the safety-bound figures
     (``bounds_inequality.png``, ``bounds_equality.png``, ``circle_bands.png``)."""
-    from .sweep import read_sweep
-
     sweep_dir = Path(sweep_dir)
     out = Path(out) if out is not None else sweep_dir / "plots"
     record = read_sweep(sweep_dir)

@@ -12,7 +12,9 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InvalidParameterError, MissingDependencyError
+from .files import atomic_target
 from .metrics import deterministic_policy, run_episode
+from .registry import algorithm_spec
 
 FORMATS = (".gif", ".mp4")
 
@@ -29,8 +31,6 @@ def check_video_path(path: str | Path) -> Path:
 
 def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: float) -> Path:
     """Encode ``frames`` (H x W x 3 uint8, all one size) at ``fps`` frames per second into ``path``."""
-    from .training import atomic_target
-
     path = check_video_path(path)
     if not len(frames):
         raise InvalidParameterError(f"video {str(path)!r}: no frames to write")
@@ -60,10 +60,8 @@ def record_video(model, config, path: str | Path, episodes: int = 1, seed: int |
     """Render ``episodes`` deterministic episodes of ``model`` on the task of ``config`` into ``path``.
 
     The first episode is reset with ``seed`` (default: the config's evaluation seed), so the video
-    shows the first episode that :func:`~roscom_opt.experiments.training.evaluate_run` scores.
+    shows the first episode that :func:`~roscom_opt.experiments.evaluation.evaluate_run` scores.
     """
-    from .training import algorithm_spec
-
     path = check_video_path(path)
     if int(episodes) < 1:
         raise InvalidParameterError(f"video episodes must be >= 1, got {episodes!r}")
