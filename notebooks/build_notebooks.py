@@ -115,9 +115,10 @@ for _ in range(STEPS):
     trace.append(qv.copy())
     worst = max(worst, float(np.array(values(qv, [], centre)).ravel()[0]))
 trace = np.array(trace)
-ax.plot(trace[:, 0], trace[:, 1], lw=0.6)
-fig
-print(f"largest obstacle value {worst:.4f} <= tightened bound {m.bounds['obstacle'][1]:.4f}")"""),
+ax.plot(trace[:, 0], trace[:, 1], lw=0.6, label="exploration")
+ax.legend(loc="lower right", fontsize=7)
+print(f"largest obstacle value {worst:.4f} <= tightened bound {m.bounds['obstacle'][1]:.4f}")
+fig  # last, so that the figure with the path is shown"""),
     ("md", "## Export to C and call it from a standalone controller"),
     ("code", """out = Path(tempfile.mkdtemp()) / "arm_c"
 m.write_c_example(out, function="velocity_map")
@@ -167,12 +168,14 @@ AIR_HOCKEY = [
 
 A KUKA iiwa with a mallet must hit a puck towards the opponent's goal while the mallet stays
 in a band on a table whose height is only known through a noisy sensor (Eq. 31 of the paper).
-This notebook lists the task's constraints and their tightened bounds, then renders a short
-rollout behind the ROSCOM layer. `ROSCOM_NB_STEPS` sets the rollout length."""),
+This notebook lists the task's constraints and their tightened bounds, renders a short
+rollout behind the ROSCOM layer, and plots the mallet's height against what the cost charges.
+`ROSCOM_NB_STEPS` sets the rollout length."""),
     ("code", """import os
 import numpy as np
 import matplotlib.pyplot as plt
 import roscom_envs  # registers the tasks
+from roscom_envs.air_hockey import BAND_CENTER, TABLE_HEIGHT
 from roscom_opt.wrappers import make_safe_env
 
 STEPS = int(os.environ.get("ROSCOM_NB_STEPS", "200"))
@@ -182,11 +185,19 @@ print(f"{m.nq} joints, {m.n_rows} constraint rows, tangent space of dimension {e
 for name, (lo, hi) in m.bounds.items():
     print(f"  {name:28s} [{lo:+.5f}, {hi:+.5f}]")"""),
     ("md", "## A rollout with random tangent-space actions"),
-    ("code", """obs, info = env.reset(seed=0)
-frames, heights, costs = [], [], []
+    ("code", """# What the layer holds: the mallet's bottom above the *nominal* table, which ROSCOM feeds it,
+# kept in the tightened band. What the cost charges (Eq. 31): the bottom below the *true*
+# surface, nominal + eps with a fresh eps every step.
+values = m.functions["constraint_values"]
+row = m.constraint_set.names.index("mallet_height")
+obs, info = env.reset(seed=0)
+env.action_space.seed(0)
+frames, above_nominal, above_true, costs = [], [], [], []
 for t in range(STEPS):
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-    heights.append(info["constraints"]["mallet_height"])
+    q, puck = obs[:7], obs[14:18]
+    above_nominal.append(float(np.array(values(q, puck, [TABLE_HEIGHT]))[row, 0]) + BAND_CENTER)
+    above_true.append(info["constraints"]["mallet_height"] + BAND_CENTER)  # evaluated at the true surface
     costs.append(info["cost"])
     if t % max(STEPS // 4, 1) == 0:
         frames.append(env.render())
@@ -195,12 +206,30 @@ for t in range(STEPS):
 fig, axes = plt.subplots(1, len(frames), figsize=(4 * len(frames), 3))
 for ax, frame in zip(np.atleast_1d(axes), frames):
     ax.imshow(frame); ax.axis("off")
-print(f"mean cost {np.mean(costs):.2e}, mallet height band value in [{min(heights):+.4f}, {max(heights):+.4f}]")"""),
-    ("code", """plt.figure(figsize=(6, 2.5))
-plt.plot(heights, label="mallet height - (true table + band centre)")
-for edge in m.bounds["mallet_height"]:
-    plt.axhline(edge, color="r", lw=0.8)
-plt.xlabel("step"); plt.ylabel("m"); plt.legend(fontsize=7)
+costs, above_true = np.array(costs), np.array(above_true)
+charged = int(np.count_nonzero(costs > 0))
+print(f"{charged} of {costs.size} steps charged a cost (total {costs.sum():.3g}); the closest the mallet's "
+      f"bottom came to the true surface: {1e3 * above_true.min():+.2f} mm")"""),
+    ("md", """A cost of 0 means no step had the mallet below the true table (nor an elbow or wrist too low,
+nor the mallet off the playing surface). The orange trace is what the cost measures: it is charged
+only below the red line (above the dotted line is not charged: the band's upper side is the task's,
+not safety's). The blue trace is what the layer controls: it is held mostly inside the green band,
+and brought back by the layer's error correction where it leaves it. The green band is the puck-high
+band (0 to the dotted line) shrunk by the CVaR margin of the table's noise, so that the orange trace,
+the blue one minus a fresh noise draw, rarely crosses zero."""),
+    ("code", """lo, hi = m.bounds["mallet_height"]
+steps = np.arange(len(above_true))
+fig, (ax, ax_cost) = plt.subplots(2, 1, figsize=(10, 4.5), sharex=True, height_ratios=(3, 1))
+ax.axhspan(1e3 * (lo + BAND_CENTER), 1e3 * (hi + BAND_CENTER), color="g", alpha=0.2,
+           label="tightened band the layer holds")
+ax.plot(steps, 1e3 * np.array(above_nominal), lw=0.9, label="above the nominal table (the layer's view)")
+ax.plot(steps, 1e3 * above_true, lw=0.9, label="above the true surface (what the cost measures)")
+ax.axhline(0.0, color="r", lw=1.0, label="true surface: below it, Eq. 31 charges the depth")
+ax.axhline(1e3 * 2 * BAND_CENTER, color="k", lw=0.8, ls=":", label="top of the puck (band's upper edge)")
+ax.set_ylabel("mallet bottom height (mm)"); ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+ax_cost.plot(steps, costs, color="C1", lw=0.9)
+ax_cost.set_ylabel("cost"); ax_cost.set_xlabel("step")
+fig.tight_layout()
 env.close()"""),
 ]
 
@@ -209,6 +238,8 @@ def write(name, cells):
     nb = nbf.v4.new_notebook()
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src) for kind, src in cells]
+    for i, cell in enumerate(nb.cells):
+        cell.id = f"{name[:2]}-{i:02d}"  # fixed ids: rebuilding changes only the cells that changed
     nbf.write(nb, HERE / name)
 
 

@@ -1,4 +1,6 @@
 """UrdfChain: CasADi forward kinematics against pinocchio and PyBullet, its Jacobian, its errors."""
+import subprocess
+import sys
 from pathlib import Path
 
 import casadi as ca
@@ -283,3 +285,17 @@ def test_malformed_urdf_is_named(text, message):
 def test_bad_tool_offset_is_named():
     with pytest.raises(KinematicsError, match="tool_offset must be a finite 4x4"):
         UrdfChain.from_urdf(IIWA, BASE, TIP, tool_offset=np.zeros(3))
+
+
+
+def test_the_library_never_imports_pinocchio():
+    """pin is a dev (test) dependency only: importing the library and its tasks must not load it."""
+    code = "import sys, roscom_opt, roscom_envs.air_hockey; print('pinocchio' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
+
+
+def test_urdf_chain_is_exported_from_the_package():
+    import roscom_opt
+
+    assert roscom_opt.UrdfChain is UrdfChain and "UrdfChain" in roscom_opt.__all__

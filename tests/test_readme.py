@@ -1,4 +1,4 @@
-"""The README's example runs as written and prints what it promises."""
+"""The README's examples run as written and print what they promise."""
 import re
 from pathlib import Path
 
@@ -7,14 +7,29 @@ import pytest
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_readme_example_runs(tmp_path, monkeypatch, capsys):
+def _examples() -> list[str]:
     if not README.is_file():
         pytest.skip("README not shipped with this install")
-    code = re.search(r"```python\n(.*?)```", README.read_text(), re.S).group(1)
+    return re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+
+
+def _run(code: str, tmp_path, monkeypatch, capsys) -> list[str]:
     monkeypatch.chdir(tmp_path)
     exec(compile(code, "README.md", "exec"), {})
-    lines = capsys.readouterr().out.strip().splitlines()
+    return capsys.readouterr().out.strip().splitlines()
+
+
+def test_readme_example_runs(tmp_path, monkeypatch, capsys):
+    lines = _run(_examples()[0], tmp_path, monkeypatch, capsys)
     assert "-0.1332" in lines[0]
     err, kept = lines[1].split()
     assert float(err) < 2e-3 and kept == "True"
     assert (tmp_path / "controller_c" / "main.c").is_file()
+
+
+def test_readme_urdf_example_keeps_the_flange_above_the_tightened_table(tmp_path, monkeypatch, capsys):
+    (line,) = _run(_examples()[1], tmp_path, monkeypatch, capsys)
+    lowest, bound = (float(v) for v in re.findall(r"\d+\.\d+", line))
+    assert bound == pytest.approx(0.3 + 0.01 * 2.665214, abs=1e-4)
+    # the exploration comes within 2 mm of the tightened bound, and stays above it
+    assert bound <= lowest < bound + 2e-3
