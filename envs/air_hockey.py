@@ -37,7 +37,7 @@ from roscom_opt.fastcall import BoundFunction
 from roscom_opt.kinematics import KinematicsError, UrdfChain
 from roscom_opt.noise import Gaussian
 
-from .noise_laws import law
+from roscom_opt.noise_laws import law
 
 # Table and puck, as in models/.
 TABLE_URDF, PUCK_URDF, MALLET_URDF = "air_hockey_table.urdf", "puck.urdf", "mallet.urdf"
@@ -252,7 +252,7 @@ class AirHockeyHitEnv(gym.Env):
         the x/y-bound and elbow/wrist-height constraints at the true draw.
         ``eps = noise_mean + noise_std * z`` is drawn afresh at every step, ``z``
         standardised from ``noise_law`` (Gaussian by default; see
-        ``roscom_envs.noise_laws``); the sensor's ``z_meas = z_table + eps'``
+        ``roscom_opt.noise_laws``); the sensor's ``z_meas = z_table + eps'``
         is an independent draw from the same law.
     Termination
         When the puck crosses the opponent's goal line inside the goal

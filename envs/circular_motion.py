@@ -19,7 +19,7 @@ from roscom_opt.constraints import ConstraintSet
 from roscom_opt.errors import ActionError, InvalidParameterError, StateError, shown
 from roscom_opt.noise import Gaussian
 
-from .noise_laws import law
+from roscom_opt.noise_laws import law
 
 NOMINAL_RADIUS = 1.0
 NOMINAL_FLOOR_OFFSET = 0.5
@@ -51,7 +51,7 @@ class CircularMotionEnv(gym.Env):
         when ``y < -(0.5 + eps_f)`` (Eq. 29-30). ``eps_r`` and ``eps_f`` are
         independent draws of ``noise_mean + noise_std * z`` taken at every
         step, ``z`` standardised from ``noise_law`` (Gaussian by default; see
-        ``roscom_envs.noise_laws``); the sensor's ``eps_r'`` and ``eps_f'`` are
+        ``roscom_opt.noise_laws``); the sensor's ``eps_r'`` and ``eps_f'`` are
         two further independent draws, so the measurement carries no
         information about the noise the cost is charged against.
     Termination

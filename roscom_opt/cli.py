@@ -10,8 +10,10 @@
     roscom sweep CONFIG [CONFIG ...] [--out SWEEP_DIR] [--workers N] [--backend local|ray] [--address auto]
                  [--dry-run] [--no-plot] [--export DIR]
     roscom demo [--total-steps N] [--run-dir runs/demo] [--seed S]
-    roscom verify [--env circle] [--method roscom|atacom] [--risk cvar] [--eta 0.99] [--steps N] [--k-c K]
-                  [--policy random|boundary|RUN_DIR] [--noise-law gaussian|student_t3|uniform|bimodal] [--out DIR]
+    roscom verify [--env circle | --constraints FILE.py] [--method roscom|atacom] [--risk cvar] [--eta 0.99]
+                  [--steps N] [--mode nullspace|qp] [--discretisation discrete|euler] [--k-c K]
+                  [--policy random|smooth|boundary|RUN_DIR] [--noise-law gaussian|student_t3|uniform|bimodal]
+                  [--out DIR]
     roscom codegen FILE.py [--out DIR] [--name NAME] [--example FUNCTION]
 
 Usage errors (an unknown env or algo, a bad value) exit with code 2, a missing or
@@ -25,6 +27,7 @@ import signal
 import sys
 from pathlib import Path
 
+from .discrete import DISCRETISATIONS
 from .errors import CheckpointError, CodegenError, InvalidParameterError, MissingDependencyError
 from .experiments.config import LAYER_MODES, NOISE_MODES, RISKS, TrainConfig, read_config_file
 from .experiments.demo import DEMO_TOTAL_STEPS
@@ -108,20 +111,31 @@ def _parser() -> argparse.ArgumentParser:
     v = sub.add_parser("verify", help="count true-constraint violations behind a layer; Clopper-Pearson bounds",
                        description="Run a task behind a safety layer for N steps and report, per constraint, the "
                                    "violation rate of the true sampled constraint with a 95% Clopper-Pearson upper "
-                                   "bound, beside the promised 1 - eta. Writes verification.json and .png.")
-    v.add_argument("--env", choices=sorted(ENVIRONMENTS), default="circle")
-    v.add_argument("--method", choices=("roscom", "atacom"), default="roscom")
+                                   "bound, beside the promised 1 - eta. Writes verification.json and .png. "
+                                   "A built-in task (--env), or your own system (--constraints FILE.py: the file "
+                                   "`roscom codegen` takes; see roscom_opt/system_file.py).")
+    target = v.add_mutually_exclusive_group()
+    target.add_argument("--env", choices=sorted(ENVIRONMENTS), default=None, help="a built-in task (default circle)")
+    target.add_argument("--constraints", type=Path, default=None, metavar="FILE.py",
+                        help="a system file defining `constraints` or `manifold`, `q0`, and optionally dq0, x0, "
+                             "dx0, p0, layer_options and plant(q, dq, u, dt, rng); it is executed")
+    v.add_argument("--method", choices=("roscom", "atacom"), default="roscom", help="built-in tasks only")
     v.add_argument("--risk", choices=RISKS, default="cvar")
     v.add_argument("--eta", type=float, default=0.99)
-    v.add_argument("--noise", choices=NOISE_MODES, default="known")
-    v.add_argument("--mode", choices=LAYER_MODES, default="nullspace")
+    v.add_argument("--noise", choices=NOISE_MODES, default="known", help="built-in tasks only")
+    v.add_argument("--mode", choices=LAYER_MODES, default=None, help="layer mode (default: nullspace, or the file's)")
+    v.add_argument("--discretisation", choices=DISCRETISATIONS, default=None,
+                   help="discrete (the default: keeps the bounds at every sample) or euler (the paper's map)")
     v.add_argument("--steps", type=int, default=100_000)
     v.add_argument("--k-c", type=float, default=None, dest="K_c",
                    help="the layer's error-correction gain K_c (default: the layer's, 10)")
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--policy", default="random",
-                   help="'random', 'boundary' (pushes the nearest inequality), or a run folder with model.zip")
-    v.add_argument("--noise-law", default="gaussian", help="the task's noise law (same mean and std)")
+                   help="'random', 'smooth' (a sinusoid per action), 'boundary' (pushes the nearest inequality), "
+                        "or (built-in tasks) a run folder with model.zip")
+    v.add_argument("--noise-law", default=None,
+                   help="the true noise's law, with the declared mean and std: gaussian, student_t3, uniform, "
+                        "bimodal (default: gaussian for a task, the declared model for a system file)")
     v.add_argument("--out", type=Path, default=Path("runs/verify"))
 
     c = sub.add_parser("codegen", help="export a constraint set's C code from a Python file that defines it",
@@ -217,30 +231,47 @@ def _sweep(args, parser: argparse.ArgumentParser) -> int:
 
 
 def _verify(args) -> None:
-    from .experiments.evaluation import load_run
-    from .experiments.registry import ENVIRONMENTS
-    from .verify import verify, write_report
-    from .wrappers import make_safe_env
-
-    import roscom_envs  # noqa: F401  (registers the tasks)
+    from .verify import POLICIES, verify, verify_system, write_report
 
     if args.steps <= 0:
         raise InvalidParameterError("--steps must be > 0")
-    env = make_safe_env(ENVIRONMENTS[args.env].env_id, method=args.method, risk=args.risk, eta=args.eta,
-                        noise=args.noise, mode=args.mode, env_kwargs={"noise_law": args.noise_law},
-                        **({} if args.K_c is None else {"K_c": args.K_c}))
-    policy = args.policy
-    if policy not in ("random", "boundary"):
-        # Loading a checkpoint executes code: only from the folder named on the command line.
-        _, policy = load_run(Path(policy))
-    reports = verify(env, policy=policy, steps=args.steps, seed=args.seed)
-    title = f"{args.env} {args.method} {args.risk} eta={args.eta} {args.noise_law} ({args.steps} steps)"
+    overrides = {key: value for key, value in (("mode", args.mode), ("discretisation", args.discretisation),
+                                                ("K_c", args.K_c)) if value is not None}
+    if args.constraints is not None:
+        from .plant_task import DECLARED
+        from .system_file import load_system
+
+        if args.policy not in POLICIES:
+            raise InvalidParameterError(f"--policy must be one of {POLICIES} with --constraints, got {args.policy!r}")
+        system = load_system(args.constraints, eta=args.eta, risk=args.risk)
+        law = args.noise_law or DECLARED
+        reports = verify_system(system, policy=args.policy, steps=args.steps, seed=args.seed, noise_law=law,
+                                **overrides)
+        title = f"{args.constraints.name} {args.policy} {law} ({args.steps} steps)"
+    else:
+        from .experiments.evaluation import load_run
+        from .experiments.registry import ENVIRONMENTS
+        from .wrappers import make_safe_env
+
+        import roscom_envs  # noqa: F401  (registers the tasks)
+
+        name, law = args.env or "circle", args.noise_law or "gaussian"
+        env = make_safe_env(ENVIRONMENTS[name].env_id, method=args.method, risk=args.risk, eta=args.eta,
+                            noise=args.noise, env_kwargs={"noise_law": law}, **overrides)
+        policy = args.policy
+        if policy not in POLICIES:
+            # Loading a checkpoint executes code: only from the folder named on the command line.
+            _, policy = load_run(Path(policy))
+        reports = verify(env, policy=policy, steps=args.steps, seed=args.seed)
+        title = f"{name} {args.method} {args.risk} eta={args.eta} {law} ({args.steps} steps)"
     width = max(len("constraint"), *(len(r.name) for r in reports))
     print(f"{'constraint':{width}s} {'kind':10s} {'steps':>8s} {'viol.':>6s} {'rate':>8s} {'upper95':>8s} "
-          f"{'promised':>8s} {'worst':>9s}  kept")
+          f"{'promised':>8s} {'worst':>9s}  kept  {'nominal':>7s} {'worst':>9s}")
     for r in reports:
         print(f"{r.name:{width}s} {r.kind:10s} {r.steps:8d} {r.violations:6d} {r.rate:8.5f} {r.upper_95:8.5f} "
-              f"{r.promised:8.5f} {r.worst_excess:9.2e}  {'yes' if r.kept else 'NO'}")
+              f"{r.promised:8.5f} {r.worst_excess:9.2e}  {'yes' if r.kept else 'NO ':3s}  {r.nominal_violations:7d} "
+              f"{r.worst_nominal_excess:9.2e}")
+    print("(viol., worst: the true, noisy constraint; nominal, worst: the noise-free row past its tightened bound)")
     print(f"wrote {write_report(reports, args.out, title)}")
 
 

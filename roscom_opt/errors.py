@@ -54,6 +54,10 @@ class StateError(RoscomError, ValueError):
     """A state, measurement or parameter passed to the layer has the wrong size or is not finite."""
 
 
+class SystemFileError(InvalidParameterError):
+    """A system file (``roscom verify --constraints``, ``roscom codegen``) is missing a part or has a bad one."""
+
+
 class StartOutsideError(StateError):
     """An episode starts outside the tightened set and the layer was asked to be strict.
 

@@ -22,6 +22,7 @@ from .discrete import DISCRETISATIONS
 from .fastcall import BoundFunction
 from .manifold import ConstraintManifold
 from .qp import ProjectionQP
+from .tracking import TrackingMargin
 from .tangent import null_space_svd, procrustes_align
 
 LEVELS = ("velocity", "acceleration")
@@ -61,6 +62,10 @@ class SafetyLayer:
         (``q+ = q + dt u``, or the zero-order-hold double integrator): every tightened inequality
         holds at every sample whenever the box leaves room (``roscom_opt.discrete``);
         ``"euler"`` is the paper's continuous-time map, kept to reproduce its experiments.
+    tracking_margin: budget the plant's tracking error like constraint noise (``roscom_opt.tracking``):
+        each step's innovation ``e(measured) - e(predicted)`` of every slack row is estimated online
+        and the row tightened for it. An ideal plant gets no margin. Default: on with the discrete map
+        (it needs its prediction), off with the Euler map.
     qp_solver, qp_gamma, qp_fallback: QP mode backend, inequality decay rate, and what a failed
         solve returns: the null-space command, a stop, or a :class:`QPSolverError`. The default
         backend is DAQP (persistent, warm-started): on the 7-joint arm's QPs it was 5.2x faster
@@ -71,7 +76,8 @@ class SafetyLayer:
     def __init__(self, manifold: ConstraintManifold, dt: float, level: str = "velocity", mode: str = "nullspace",
                  K_c: float = 10.0, K_v: float = 20.0, velocity_limit=None, acceleration_limit=None,
                  action_scale=None, compiled="auto", qp_solver: str = "daqp", qp_gamma: float | None = None,
-                 qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9, discretisation: str = "discrete"):
+                 qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9, discretisation: str = "discrete",
+                 tracking_margin: bool | None = None):
         if not isinstance(manifold, ConstraintManifold):
             raise InvalidParameterError(f"manifold must be a ConstraintManifold (from ConstraintSet.tighten), got {type(manifold).__name__}")
         for name, value, allowed in (("level", level, LEVELS), ("mode", mode, MODES), ("qp_fallback", qp_fallback, FALLBACKS),
@@ -86,6 +92,10 @@ class SafetyLayer:
         self._discrete = discretisation == "discrete"
         self._map_name = ("discrete_" if self._discrete else "") + f"{level}_map"
         self._rows_name = "constraint_rows" if level == "velocity" else "viability_rows"
+        if tracking_margin and not self._discrete:
+            raise InvalidParameterError("tracking_margin needs discretisation='discrete' (it uses its prediction)")
+        self._tracking = TrackingMargin(manifold) if (self._discrete if tracking_margin is None else tracking_margin) \
+            else None
         self.dt = float(dt)
         m = manifold
         self.nq, self.action_dim = m.nq, m.tangent_dim
@@ -107,7 +117,8 @@ class SafetyLayer:
             self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
         self.diagnostics = {"rank_deficient": False, "smallest_pivot": np.inf, "basis_resets": 0,
-                            "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0}
+                            "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0,
+                            "tracking_margin": 0.0}
         self._ready = False
 
     # ----- set-up ------------------------------------------------------------
@@ -139,7 +150,12 @@ class SafetyLayer:
         self._N_prev = np.zeros(nz * k)
         self._N_view = self._N_prev.reshape(k, nz).T  # column-major, as CasADi stores it
         self._psi_prev = np.zeros(m.n_rows)
-        inputs = {"q": self._q, "s": self._s, "x": self._x, "p": self._p, "r": m.offsets, "dx": self._dx,
+        # The offsets the Functions see: the manifold's (which re-tightening updates in place), less the
+        # tracking margin; with the raw row values predicted for the next sample and measured at it.
+        self._r = m.offsets.copy()
+        self._predicted, self._measured = np.zeros(m.n_rows), np.zeros(m.n_rows)
+        self._has_prediction = False
+        inputs = {"q": self._q, "s": self._s, "x": self._x, "p": self._p, "r": self._r, "dx": self._dx,
                   "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([float(K_c)]),
                   "K_v": np.array([float(K_v)]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
                   "dt": np.array([self.dt]), "dq": self._dq, "psi_prev": self._psi_prev}
@@ -177,6 +193,8 @@ class SafetyLayer:
         """
         m = self.manifold
         self._copy_state(q0, dq0, x, dx, p)
+        self._update_offsets()
+        self._has_prediction = False
         self._positions.trigger()
         positions = self._positions.out["rows"]
         outside = {m.rows[i].label: float(positions[i]) for i in self._slack_rows if positions[i] > START_TOLERANCE}
@@ -187,14 +205,14 @@ class SafetyLayer:
                 raise StartOutsideError(message, outside)
             warnings.warn(message + "; error correction brings it back at rate K_c", StartOutsideWarning, stacklevel=2)
         self._rows.trigger()
-        rows = self._rows.out["rows"]
-        self._s[:] = m.slack_from_rows(rows)
-        # The sampled viability starts at the continuous one: zero on a slack row inside, its excess outside.
-        self._psi_prev[:] = rows
-        self._psi_prev[self._slack_rows] = np.maximum(rows[self._slack_rows], 0.0)
+        self._s[:] = m.slack_from_rows(self._rows.out["rows"])
         self._jac.trigger()
         J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
         self._N_view[...] = null_space_svd(J_z, self.action_dim)
+        if self._discrete and self.level == "acceleration":
+            self._alpha[:] = 0.0
+            self._map.trigger()
+            self._psi_prev[:] = self._map.out["psi_start"]
         self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
                                 predicted_excess=0.0,
                                 start_violation=float(max(0.0, positions[self._slack_rows].max(initial=0.0))))
@@ -212,6 +230,7 @@ class SafetyLayer:
         if not np.isfinite(self._alpha).all():
             raise ActionError(f"action contains NaN or inf: {a!r}")
         self._copy_state(q, dq, x, dx, p)
+        self._update_offsets()
         self._map.trigger()
         out = self._map.out
         if self._discrete:
@@ -232,6 +251,8 @@ class SafetyLayer:
             d["predicted_excess"] = out["predicted_excess"][0]
         if self._qp is not None:
             command = self._project(command)
+        if self._tracking is not None:
+            self._track(out, command, u[:self.nq])
         self._s += self.dt * u[self.nq:]
         if self._discrete and self.level == "acceleration":
             self._psi_prev[:] = out["psi"]
@@ -239,6 +260,30 @@ class SafetyLayer:
                 # The projection moved the command: the viability it reaches moves with it, to first order.
                 self._psi_prev += 0.5 * self.dt * (self._J_q @ (command - u[:self.nq]))
         return command
+
+    def _update_offsets(self) -> None:
+        if self._tracking is None:
+            self._r[:] = self.manifold.offsets
+        else:
+            np.subtract(self.manifold.offsets, self._tracking.margin, out=self._r)
+
+    def _track(self, out, command: np.ndarray, map_command: np.ndarray) -> None:
+        """The innovation of the last prediction, then this step's prediction, both as raw row values."""
+        if self._has_prediction:
+            np.add(out["g_rows"], self._r, out=self._measured)
+            self._tracking.update(self._measured, self._predicted)
+            self.diagnostics["tracking_margin"] = float(self._tracking.margin.max(initial=0.0))
+        np.add(out["e_next"], self._r, out=self._predicted)
+        if self._qp is not None:
+            # The map predicted its own command; the projection moved it, and the rows with it (to first order).
+            reach = self.dt if self.level == "velocity" else 0.5 * self.dt ** 2
+            self._predicted += reach * (self._J_q @ (command - map_command))
+        self._has_prediction = True
+
+    @property
+    def tracking(self) -> TrackingMargin | None:
+        """The online estimate of the plant's tracking error and its margins (None when off)."""
+        return self._tracking
 
     def _copy_state(self, q, dq, x, dx, p) -> None:
         for name, value, target in (("q", q, self._q), ("dq", dq, self._dq), ("x", x, self._x),

@@ -269,35 +269,74 @@ class ConstraintManifold:
                                             + diag, acc_names, ["u"] + diag_names)
         psi_prev = ca.SX.sym("psi_prev", self.n_rows)
 
-        def sampled_viability(u):
-            """psi_k of the step under the zero-order hold, and the rows at the next sample.
+        def landing(ds):
+            """Per slack, whether the step's rate is replaced (1.0) or kept (0.0); see slack_rates."""
+            if self.slack.kind == "square":
+                return [ca.if_else(s[j] * (s[j] + dt * ds[j]) < 0, 1.0, 0.0) for j in range(self.n_slack)]
+            return [ca.if_else(ds[j] < -2.0 / (self.slack.beta * dt), 1.0, 0.0) for j in range(self.n_slack)]
 
-            The slack term is taken at the end of the step: at its middle, a Newton step that zeroes it
-            would send the end slack to minus its start (s+ = 2 s_mid - s), and the slack would flip sign
-            and grow from step to step.
+        def slack_rates(ds):
+            """The slack rates the step applies: a slack that would cross zero within it lands on zero.
+
+            With h = s^2/2 the slack's part of psi_k, h(s) + dt/2 h'(s) ds = s (s + dt ds) / 2, is then
+            never negative, so psi_k <= 0 implies e_{k+1} <= (1 - K_c dt) e_k; and the slack does not
+            flip sign from step to step (a limit cycle that the crossing otherwise allows). The exp
+            slack's part, h (1 + beta dt ds / 2), is kept >= 0 the same way.
             """
+            floor = [-s[j] / dt if self.slack.kind == "square" else -2.0 / (self.slack.beta * dt)
+                     for j in range(self.n_slack)]
+            rates = [ca.if_else(flag > 0, floor[j], ds[j]) for j, flag in enumerate(landing(ds))]
+            return ca.vertcat(*rates) if rates else ds
+
+        def slack_term(ds):
+            """The slack's part of psi_k, h(s) + dt/2 h'(s) ds: linear in ds, with the weight dt/2 that the
+            step's acceleration has on the rows, so that the tangent directions of [J, h'(s)] stay
+            tangent to psi_k."""
+            rates = slack_rates(ds)
+            return [self.slack.h(s[j]) + 0.5 * dt * ca.jacobian(self.slack.h(s[j]), s[j]) * rates[j]
+                    for j in range(self.n_slack)]
+
+        def sampled_viability(u):
+            """psi_k of the step under the zero-order hold as (slack-free part, slack part), and e_{k+1}."""
             e_next = e_fn(q + dt * dq + 0.5 * dt ** 2 * u[:nq], x + dt * dx, p, r)
-            return (e_next - (1 - K_c * dt) * g_rows) / dt + h_rows(s + dt * u[nq:]), e_next
+            terms = [ca.SX(0.0)] * self.n_rows
+            for j, value in zip(slack_rows, slack_term(u[nq:])):
+                terms[j] = value
+            return (e_next - (1 - K_c * dt) * g_rows) / dt, ca.vertcat(*terms), e_next
+
+        def remembered(u):
+            """psi_k as the next step's memory, its slack-free part held at or below 0 on slack rows.
+
+            Where the box cut a step short, the row rose faster than its decay (that part > 0): the next
+            step is asked to return, e_{k+1} <= (1 - K_c dt) e_k, not allowed to go on rising.
+            """
+            free, terms, _ = sampled_viability(u)
+            return ca.vertcat(*[ca.fmin(free[i], 0.0) if has else free[i] for i, has in enumerate(slack_mask)]) + terms
 
         def viability_residual(u):
-            return sampled_viability(u)[0] - (1 - K_v * dt) * psi_prev
+            free, terms, _ = sampled_viability(u)
+            return free + terms - (1 - K_v * dt) * psi_prev
 
         def viability_jacobian(u):
-            # d psi_k / d(a, ds) = dt [J_q / 2, diag h'(s+)]: in units of dt / 2, the slack column counts twice.
-            J_next = jac_fn(q + dt * dq + 0.5 * dt ** 2 * u[:nq], s + dt * u[nq:], x + dt * dx, p, r)[0]
-            return ca.horzcat(J_next[:, :nq], 2.0 * J_next[:, nq:])
+            # d psi_k / d(a, ds) = dt/2 [J_q(q+), diag h'(s)], without the slacks that land on zero.
+            J_next = jac_fn(q + dt * dq + 0.5 * dt ** 2 * u[:nq], s, x + dt * dx, p, r)[0]
+            if not self.n_slack:
+                return J_next
+            kept = ca.vertcat(*[1.0 - flag for flag in landing(u[nq:])])
+            return ca.horzcat(J_next[:, :nq], J_next[:, nq:] @ ca.diag(kept))
 
         u = chord_command(correction, tangent, beta, viability_residual, viability_jacobian, pinv, 0.5 * dt, nq,
                           lo, hi)
-        psi_next, e_next = sampled_viability(u)
+        u = ca.vertcat(u[:nq], slack_rates(u[nq:]))
+        e_next = sampled_viability(u)[2]
         excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * g_rows), dt * viability_residual(u), slack_mask)
-        # A slack row's viability is remembered no higher than 0: where the box cut a step short, the next
-        # step is asked to return (e_{k+1} <= (1 - K_c dt) e_k), not allowed to go on rising.
-        psi_memory = ca.vertcat(*[ca.fmin(psi_next[i], 0.0) if has else psi_next[i]
-                                  for i, has in enumerate(slack_mask)])
+        # At a start there is no previous step: the memory that makes the first step the Euler map's
+        # (its sampled viability, one decay step back), so that a reset does not jolt the command.
+        euler = _clipped(correction + beta * tangent, nq, lo, hi)
         fns["discrete_acceleration_map"] = _function(
-            "discrete_acceleration_map", acc_in + [psi_prev], [u] + diag + [s, e_next, excess, psi_memory],
-            acc_names + ["psi_prev"], ["u"] + diag_names + discrete_names + ["psi"])
+            "discrete_acceleration_map", acc_in + [psi_prev],
+            [u] + diag + [s, e_next, excess, remembered(u), remembered(euler) / (1 - K_v * dt)],
+            acc_names + ["psi_prev"], ["u"] + diag_names + discrete_names + ["psi", "psi_start"])
         fns["constraint_rows"] = _function("constraint_rows", [q, x, p, r], [g_rows], ["q", "x", "p", "r"], ["rows"])
         fns["viability_rows"] = _function(
             "viability_rows", [q, x, p, r, dq, dx, K_c], [viability_free],

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from roscom_opt.errors import InvalidParameterError
+from .errors import InvalidParameterError
 
 _T_DOF = 3.0
 _BIMODAL_CENTRE = 0.9  # modes at +-0.9, each of std sqrt(1 - 0.81): variance 1 in all

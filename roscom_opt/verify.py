@@ -27,7 +27,12 @@ import numpy as np
 from scipy.stats import beta
 
 from .errors import InvalidParameterError
+from .plant_task import DECLARED, PlantTask
+from .system_file import System
 from .wrappers import SafeActionWrapper
+
+
+NOMINAL_TOLERANCE = 1e-9  # a noise-free row this close past its bound is on it (round-off)
 
 
 def clopper_pearson_upper(violations: int, steps: int, confidence: float = 0.95) -> float:
@@ -47,6 +52,10 @@ class ConstraintReport:
     upper_95: float
     promised: float
     worst_excess: float  # the largest amount by which the true value passed its limit; 0 if it never did
+    # The noise-free row at the visited states past its tightened bound: what the layer itself controls
+    # (its discretisation and the plant's tracking), apart from the noise that the margin budgets for.
+    nominal_violations: int = 0
+    worst_nominal_excess: float = 0.0
 
     @property
     def kept(self) -> bool:
@@ -77,16 +86,36 @@ def boundary_policy(env: SafeActionWrapper, rng: np.random.Generator, exploratio
     return act
 
 
+def smooth_policy(env: SafeActionWrapper, rng: np.random.Generator, period_steps: float = 200.0) -> Callable:
+    """A sinusoid per action dimension, with its own period (``period_steps`` to twice that) and phase."""
+    n = env.action_space.shape[0]
+    omega = 2.0 * np.pi / (period_steps * rng.uniform(1.0, 2.0, n))
+    phase = rng.uniform(0.0, 2.0 * np.pi, n)
+    step = [0]
+
+    def act(_obs):
+        step[0] += 1
+        return np.sin(omega * step[0] + phase).astype(np.float32)
+
+    return act
+
+
+POLICIES = ("random", "smooth", "boundary")
+
+
 def _policy(env, policy, rng) -> Callable:
     if policy == "random":
         return lambda _obs: env.action_space.sample()
+    if policy == "smooth":
+        return smooth_policy(env, rng)
     if policy == "boundary":
         return boundary_policy(env, rng)
     if hasattr(policy, "predict"):
         return lambda obs: policy.predict(obs, deterministic=True)[0]
     if callable(policy):
         return policy
-    raise InvalidParameterError(f"policy must be 'random', 'boundary', a model with predict(), or a callable; got {policy!r}")
+    raise InvalidParameterError(f"policy must be one of {POLICIES}, a model with predict(), or a callable; "
+                                f"got {policy!r}")
 
 
 def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: int = 0) -> list[ConstraintReport]:
@@ -111,21 +140,49 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
             limits[c.name] = ("inequality", 0.0)
     counts = dict.fromkeys(limits, 0)
     worst = dict.fromkeys(limits, 0.0)
+    nominal_counts = dict.fromkeys(limits, 0)
+    nominal_worst = dict.fromkeys(limits, 0.0)
+    slack_rows = {name: [i for i, row in enumerate(m.rows) if row.constraint == name and row.has_slack]
+                  for name in limits}
+    rows_fn = m.functions["constraint_rows"]
+    p_key = "p_measured" if getattr(env, "parameters", "nominal") == "measured" else "p_nominal"
     obs, _ = env.reset(seed=seed)
     for _ in range(int(steps)):
         obs, _, terminated, truncated, info = env.step(act(obs))
         values = info["constraints"]
+        state = env.task.manifold_state()
+        rows = np.asarray(rows_fn(state["q"], state["x"], state[p_key], m.offsets)).ravel()
         for name, (kind, limit) in limits.items():
             excess = values[name] if kind == "inequality" else abs(values[name]) - limit
             if excess > 0.0:
                 counts[name] += 1
                 worst[name] = max(worst[name], float(excess))
+            if slack_rows[name]:
+                nominal = float(rows[slack_rows[name]].max())
+                if nominal > NOMINAL_TOLERANCE:
+                    nominal_counts[name] += 1
+                    nominal_worst[name] = max(nominal_worst[name], nominal)
         if terminated or truncated:
             obs, _ = env.reset()
     n = int(steps)
     return [ConstraintReport(name, kind, n, int(counts[name]), counts[name] / n,
-                             clopper_pearson_upper(int(counts[name]), n), 1.0 - m.eta[name], worst[name])
+                             clopper_pearson_upper(int(counts[name]), n), 1.0 - m.eta[name], worst[name],
+                             nominal_counts[name], nominal_worst[name])
             for name, (kind, _) in limits.items()]
+
+
+def verify_system(system: System, policy="boundary", steps: int = 100_000, seed: int = 0,
+                  noise_law: str = DECLARED, max_episode_steps: int = 1000, **layer_overrides) -> list[ConstraintReport]:
+    """Certify a user's system (:func:`~roscom_opt.system_file.load_system`) behind its safety layer.
+
+    The task is :class:`~roscom_opt.plant_task.PlantTask`: the system file's plant
+    (the exact integrator by default) and true noise drawn from the declared
+    models, or from ``noise_law`` with their moments. ``layer_overrides`` replace
+    the file's ``layer_options`` (``mode="qp"``, ``discretisation="euler"``, ``K_c``).
+    """
+    task = PlantTask(system, noise_law=noise_law, max_episode_steps=max_episode_steps)
+    env = SafeActionWrapper(task, system.layer(**layer_overrides))
+    return verify(env, policy=policy, steps=steps, seed=seed)
 
 
 def write_report(reports: list[ConstraintReport], directory, title: str = "") -> Path:

@@ -2,48 +2,53 @@
 
 Each cell is one `verify` run of STEPS steps with the worst-case boundary policy
 (it pushes the inequality nearest its bound along the tangent, with exploration),
-on a task behind a ROSCOM layer with known noise (air hockey: both layer modes).
+on a task behind a ROSCOM layer with known noise, for each layer variant: the
+discrete-time null-space map (the default), the paper's Euler map, and QP mode.
 
-    python scripts/verification_tables.py [--task circle|air_hockey] [--steps 100000] [--out results/verification]
+    python scripts/verification_tables.py [--task circle|air_hockey] [--steps 100000] [--seeds 0 1 2]
+        [--variants discrete euler qp] [--out results/verification]
 """
 from __future__ import annotations
 
 import argparse
 import json
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 TASKS = {"circle": "roscom/CircularMotion-v0", "air_hockey": "roscom/AirHockeyHit-v0"}
-GRID = ([("gaussian", risk, eta, "nullspace") for eta in (0.9, 0.99) for risk in ("var", "cvar", "cantelli")]
-        + [(law, risk, 0.99, "nullspace") for law in ("student_t3", "uniform", "bimodal")
-           for risk in ("var", "cvar", "cantelli")])
-# Air hockey in both layer modes: the null-space map overshoots deterministic rows it rides (docs/verification.md).
-AIR_HOCKEY_GRID = [("gaussian", risk, eta, mode) for mode in ("nullspace", "qp") for eta in (0.9, 0.99)
-                   for risk in ("var", "cvar")]
+# A layer variant: (mode, discretisation).
+VARIANTS = {"discrete": ("nullspace", "discrete"), "euler": ("nullspace", "euler"), "qp": ("qp", "discrete")}
+GRID = ([("gaussian", risk, eta) for eta in (0.9, 0.99) for risk in ("var", "cvar", "cantelli")]
+        + [(law, risk, 0.99) for law in ("student_t3", "uniform", "bimodal") for risk in ("var", "cvar", "cantelli")])
+AIR_HOCKEY_GRID = [("gaussian", risk, eta) for eta in (0.9, 0.99) for risk in ("var", "cvar")]
 
 
-def run_cell(cell, steps: int, task: str = "circle", seed: int = 0) -> dict:
+def run_cell(cell, steps: int, task: str = "circle") -> dict:
     import roscom_envs  # noqa: F401
     from roscom_opt.verify import verify
     from roscom_opt.wrappers import make_safe_env
 
-    law, risk, eta, mode = cell
+    law, risk, eta, variant, seed = cell
+    mode, discretisation = VARIANTS[variant]
     env = make_safe_env(TASKS[task], method="roscom", risk=risk, eta=eta, mode=mode,
-                        env_kwargs={"noise_law": law})
+                        discretisation=discretisation, env_kwargs={"noise_law": law})
     reports = verify(env, policy="boundary", steps=steps, seed=seed)
-    return {"law": law, "risk": risk, "eta": eta, "mode": mode,
+    return {"law": law, "risk": risk, "eta": eta, "variant": variant, "seed": seed,
             "reports": [{**r.__dict__, "kept": r.kept} for r in reports]}
 
 
 def table(results) -> str:
-    lines = ["| noise law | risk | eta | mode | constraint | steps | violations | rate | 95% upper | promised | worst excess | kept |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| noise law | risk | eta | layer | seed | constraint | steps | violations | rate | 95% upper | promised "
+             "| worst excess | kept | nominal past bound | worst nominal |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for res in results:
         for r in res["reports"]:
-            lines.append(f"| {res['law']} | {res['risk']} | {res['eta']} | {res['mode']} | {r['name']} ({r['kind']}) | "
+            lines.append(f"| {res['law']} | {res['risk']} | {res['eta']} | {res['variant']} | {res['seed']} | "
+                         f"{r['name']} ({r['kind']}) | "
                          f"{r['steps']} | {r['violations']} | {r['rate']:.5f} | {r['upper_95']:.5f} | "
                          f"{r['promised']:.3f} | {r['worst_excess']:.1e} | "
-                         f"{'yes' if r['kept'] else '**no**'} |")
+                         f"{'yes' if r['kept'] else '**no**'} | {r['nominal_violations']} | "
+                         f"{r['worst_nominal_excess']:.1e} |")
     return "\n".join(lines)
 
 
@@ -52,15 +57,35 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--out", type=Path, default=Path("results/verification"))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--name", default=None, help="file stem of the outputs (default: the task)")
     ap.add_argument("--task", choices=sorted(TASKS), default="circle")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=list(VARIANTS))
     args = ap.parse_args(argv)
-    grid = GRID if args.task == "circle" else AIR_HOCKEY_GRID
-    with ProcessPoolExecutor(args.workers) as pool:
-        results = list(pool.map(run_cell, grid, [args.steps] * len(grid), [args.task] * len(grid)))
+    grid = [(*cell, variant, seed) for variant in args.variants for seed in args.seeds
+            for cell in (GRID if args.task == "circle" else AIR_HOCKEY_GRID)]
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"{args.task}.json").write_text(json.dumps(results, indent=2))
+    name = args.task if args.name is None else args.name
+    # Each finished cell is appended at once, so that an interrupted table resumes where it stopped.
+    partial = args.out / f"{name}.partial.jsonl"
+    done = {}
+    if partial.exists():
+        for line in partial.read_text().splitlines():
+            res = json.loads(line)
+            done[(res["law"], res["risk"], res["eta"], res["variant"], res["seed"])] = res
+    todo = [cell for cell in grid if cell not in done]
+    with ProcessPoolExecutor(args.workers) as pool, partial.open("a") as log:
+        futures = [pool.submit(run_cell, cell, args.steps, args.task) for cell in todo]
+        for future in as_completed(futures):
+            res = future.result()
+            done[(res["law"], res["risk"], res["eta"], res["variant"], res["seed"])] = res
+            log.write(json.dumps(res) + "\n")
+            log.flush()
+    results = [done[cell] for cell in grid]
+    (args.out / f"{name}.json").write_text(json.dumps(results, indent=2))
+    partial.unlink()
     text = table(results)
-    (args.out / f"{args.task}.md").write_text(text + "\n")
+    (args.out / f"{name}.md").write_text(text + "\n")
     print(text)
 
 

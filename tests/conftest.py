@@ -4,6 +4,7 @@ the trained runs and the smoke sweep that several experiments test modules read.
 The experiments fixtures are session-scoped, so that they train once however many modules use them,
 and import the training stack only when asked for, so that the core modules' tests do not load torch.
 """
+import sys
 from pathlib import Path
 
 import casadi as ca
@@ -13,6 +14,8 @@ import pytest
 import roscom_opt as ro
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _common import arm_manifold as seven_joint_arm  # noqa: E402,F401  (the 7-joint, 15-row arm of BENCHMARKS.md)
 
 
 def circle_set(std=0.05, mean=0.0):

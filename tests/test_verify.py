@@ -3,6 +3,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.stats import beta
 
 import roscom_envs  # noqa: F401
 from roscom_opt.errors import InvalidParameterError
@@ -38,12 +39,14 @@ def test_cvar_floor_keeps_its_promise_under_a_worst_case_policy(tmp_path):
 
 
 def test_student_t_noise_breaks_the_gaussian_var_bound_and_cantelli_keeps_it():
-    def floor_rate(risk):
+    """Riding the floor, a t3 draw passes the Gaussian VaR margin with P = 1.4%: proven above 1% at 30,000 steps."""
+    def floor_rate(risk, steps):
         env = make_safe_env(ENV, method="roscom", risk=risk, eta=0.99, env_kwargs={"noise_law": "student_t3"})
-        return _floor(verify(env, policy="boundary", steps=8000, seed=1))
+        return _floor(verify(env, policy="boundary", steps=steps, seed=1))
 
-    var, cantelli = floor_rate("var"), floor_rate("cantelli")
-    assert var.rate > 0.01 and not var.kept
+    var, cantelli = floor_rate("var", 30_000), floor_rate("cantelli", 8000)
+    lower_95 = beta.ppf(0.05, var.violations, var.steps - var.violations + 1)  # one-sided Clopper-Pearson
+    assert lower_95 > 0.01 and not var.kept
     assert cantelli.kept
 
 

@@ -1,0 +1,146 @@
+"""The discrete-time map: under the exact plant it meets the sampled target at every step the box allows.
+
+Velocity level: every slack-free inequality row ends the step at or below
+``max(0, (1 - K_c dt) e)`` and every equality row at ``(1 - K_c dt) e``.
+Acceleration level (ZOH): the same for the inequalities, and equality rows
+follow the discrete cascade ``psi_k = (1 - K_v dt) psi_{k-1}`` with
+``psi_k = (e_{k+1} - (1 - K_c dt) e_k) / dt``. The paper's Euler map, on the
+same rollouts, misses by orders of magnitude more: the check can fail.
+"""
+import casadi as ca
+import numpy as np
+import pytest
+
+import roscom_opt as ro
+from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, seven_joint_arm
+from roscom_opt.plant_task import integrate
+
+DT, K_C, K_V = 0.01, 10.0, 20.0
+STEPS = 1500
+
+
+def _system(name):
+    if name == "arm3":
+        return arm_set().tighten(0.99, "cvar"), ARM_Q0, ARM_X0, np.array([0.1, -0.05]), ARM_P0, 2.0, 20.0
+    m, q0 = seven_joint_arm()
+    return m, q0, np.zeros(0), np.zeros(0), np.zeros(1), 1.5, 10.0
+
+
+def _actions(kind, k, n, rng):
+    if kind == "random":
+        return rng.uniform(-1.0, 1.0, n)
+    return np.sin(0.02 * k * (1.0 + np.arange(n)))
+
+
+def _misses(name, level, actions, discretisation, steps=STEPS):
+    """Worst miss of the sampled target over the steps whose box left room; also how close rows came."""
+    m, q, x, dx, p, v_max, a_max = _system(name)
+    layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=v_max, acceleration_limit=a_max, K_c=K_C, K_v=K_V,
+                           discretisation=discretisation)
+    rng = np.random.default_rng(0)
+    dq = np.zeros(m.nq)
+    layer.reset(q, dq, x, p, dx)
+    rows = m.functions["constraint_rows"]
+    slack = np.array([row.has_slack for row in m.rows])
+    e = np.array(rows(q, x, p, m.offsets)).ravel()
+    psi = None
+    worst, closest, free = 0.0, np.inf, 0
+    for k in range(steps):
+        u = layer.command(_actions(actions, k, layer.action_dim, rng), q, dq, x, dx, p)
+        room = discretisation == "euler" or layer.diagnostics["predicted_excess"] == 0.0
+        q, dq = integrate(level, q, dq, u, DT)
+        x = x + DT * dx
+        e_next = np.array(rows(q, x, p, m.offsets)).ravel()
+        miss = np.max(e_next[slack] - np.maximum(0.0, (1 - K_C * DT) * e[slack]))
+        if (~slack).any() and level == "velocity":
+            miss = max(miss, np.max(np.abs(e_next - (1 - K_C * DT) * e)[~slack]))
+        elif (~slack).any():
+            psi_next = (e_next - (1 - K_C * DT) * e) / DT
+            if psi is not None:
+                miss = max(miss, DT * np.max(np.abs(psi_next - (1 - K_V * DT) * psi)[~slack]))
+            psi = psi_next
+        if room:
+            free += 1
+            worst = max(worst, miss)
+        closest = min(closest, -np.max(e_next[slack]))
+        e = e_next
+    return worst, closest, free
+
+
+@pytest.mark.parametrize("actions", ["random", "sinusoid"])
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+@pytest.mark.parametrize("name", ["arm3", "arm7"])
+def test_sampled_target_is_met_under_the_exact_plant(name, level, actions):
+    worst, closest, free = _misses(name, level, actions, "discrete")
+    assert free >= 0.95 * STEPS  # the box left room on nearly every step, so the claim is tested on them
+    assert closest < 1e-3  # some row came within a millimetre of its bound (or past it where the box bound)
+    assert worst <= 1e-6
+
+
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_the_euler_map_misses_the_same_target(level):
+    worst, _, _ = _misses("arm3", level, "random", "euler")
+    assert worst > 1e-4
+
+
+def _roomy_arm():
+    """The 3-link arm with two inequality rows only, both far from the arm's reachable tips."""
+    q = ca.SX.sym("q", 3)
+    angles = ca.cumsum(q)
+    tip = ca.vertcat(ca.sum1(0.5 * ca.cos(angles)), ca.sum1(0.5 * ca.sin(angles)))
+    cs = ro.ConstraintSet(q)
+    cs.add_inequality("wall", tip[0] - 1.4, noise=ro.Gaussian(0.0, 0.01))
+    cs.add_inequality("floor", -tip[1] - 1.4, noise=ro.Gaussian(0.0, 0.01))
+    return cs.tighten(0.99, "cvar")
+
+
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_far_from_the_bounds_the_command_is_the_euler_command(level):
+    """Rows with room to spare change the command only by their curvature over one step: under 1% here."""
+    m = _roomy_arm()
+    layers = [ro.SafetyLayer(m, DT, level=level, velocity_limit=1.0, acceleration_limit=10.0, discretisation=d)
+              for d in ("discrete", "euler")]
+    rows = m.functions["constraint_rows"]
+    rng = np.random.default_rng(3)
+    compared = 0
+    while compared < 50:
+        q, dq, alpha = rng.uniform(-2, 2, 3), rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)
+        if np.max(np.array(rows(q, [], [], m.offsets))) > -0.2:
+            continue  # within 0.2 m of a bound: not far
+        compared += 1
+        for layer in layers:
+            layer.reset(q, dq)
+        new, old = (layer.command(alpha, q, dq) for layer in layers)
+        assert np.max(np.abs(new - old)) <= 1e-2 * np.max(np.abs(old))
+
+
+def test_predicted_excess_reports_a_binding_box():
+    """An obstacle row pushed at 2 m/s against a 0.05 rad/s box: the step cannot keep it; the layer says so."""
+    m = arm_set().tighten(0.99, "cvar")
+    layer = ro.SafetyLayer(m, DT, velocity_limit=0.05)
+    elbow = np.array([0.5 * np.cos(ARM_Q0[0]), 0.5 * np.sin(ARM_Q0[0])])
+    x = elbow + np.array([0.17, 0.0])
+    dx = np.array([-2.0, 0.0])
+    layer.reset(ARM_Q0, None, x, ARM_P0, dx)
+    layer.command(np.zeros(3), ARM_Q0, None, x, dx, ARM_P0)
+    assert layer.diagnostics["predicted_excess"] > 1e-3
+
+
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_generated_c_runs_the_same_rollout_as_python(level):
+    m = arm_set().tighten(0.99, "cvar")
+    kwargs = dict(level=level, velocity_limit=2.0, acceleration_limit=20.0)
+    compiled, interpreted = ro.SafetyLayer(m, DT, compiled=True, **kwargs), ro.SafetyLayer(m, DT, compiled=False,
+                                                                                           **kwargs)
+    q, dq, dx = ARM_Q0.copy(), np.zeros(3), np.array([0.1, -0.05])
+    x = ARM_X0.copy()
+    for layer in (compiled, interpreted):
+        layer.reset(q, dq, x, ARM_P0, dx)
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        alpha = rng.uniform(-1, 1, 3)
+        a = compiled.command(alpha, q, dq, x, dx, ARM_P0)
+        b = interpreted.command(alpha, q, dq, x, dx, ARM_P0)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+        q, dq = integrate(level, q, dq, a, DT)
+        x = x + DT * dx
