@@ -1,5 +1,6 @@
 """Statistical certification: the tightened Gaussian floor keeps its promise; heavy tails break the Gaussian bound."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,7 +8,8 @@ from scipy.stats import beta
 
 import roscom_envs  # noqa: F401
 from roscom_opt.errors import InvalidParameterError
-from roscom_opt.verify import clopper_pearson_upper, verify, write_report
+from roscom_opt.system_file import load_system
+from roscom_opt.verify import clopper_pearson_upper, verify, verify_system, write_report
 from roscom_opt.wrappers import make_safe_env
 
 ENV = "roscom/CircularMotion-v0"
@@ -56,3 +58,45 @@ def test_verify_rejects_bad_arguments():
         verify(env, policy="greedy", steps=10)
     with pytest.raises(InvalidParameterError, match="steps"):
         verify(env, steps=0)
+
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "three_link_arm.py"
+
+
+def test_verify_system_certifies_a_users_file():
+    """The example arm under the worst-case policy: it rides the wall, and its promises hold."""
+    system = load_system(EXAMPLE)
+    reports = {r.name: r for r in verify_system(system, policy="boundary", steps=3000, seed=0)}
+    assert set(reports) == {"tip_height", "wall", "joint0"}
+    assert all(r.kept for r in reports.values())
+    # the exact plant and the discrete map: the noise-free rows never pass their tightened bounds
+    assert all(r.nominal_violations == 0 for r in reports.values())
+
+
+def test_the_euler_map_lets_the_nominal_rows_drift_past_their_bounds():
+    system = load_system(EXAMPLE)
+    reports = verify_system(system, policy="boundary", steps=3000, seed=0, discretisation="euler")
+    assert max(r.worst_nominal_excess for r in reports) > 1e-4
+
+
+def test_verify_command_takes_a_system_file(tmp_path, capsys):
+    from roscom_opt.cli import main
+    assert main(["verify", "--constraints", str(EXAMPLE), "--steps", "300", "--policy", "smooth",
+                 "--out", str(tmp_path)]) == 0
+    assert "tip_height" in capsys.readouterr().out
+    assert {d["name"] for d in json.loads((tmp_path / "verification.json").read_text())} == {
+        "tip_height", "wall", "joint0"}
+
+
+@pytest.mark.parametrize("text,message", [("x = 1\n", "neither `constraints`"),
+                                          ("import roscom_opt\nconstraints = None\n", "neither"),
+                                          (EXAMPLE.read_text().replace("q0 = ", "start = "), "defines no `q0`"),
+                                          (EXAMPLE.read_text().replace("q0 = np.array([1.82504812",
+                                                                       "q0 = np.array([0.0"), "outside")])
+def test_verify_command_rejects_bad_system_files(tmp_path, capsys, text, message):
+    from roscom_opt.cli import main
+    path = tmp_path / "bad.py"
+    path.write_text(text)
+    assert main(["verify", "--constraints", str(path), "--steps", "10"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and str(path) in err
