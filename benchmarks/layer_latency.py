@@ -1,10 +1,12 @@
-"""Per-step latency of SafetyLayer.command beside a reference-style ATACOM step, circle and 7-joint arm.
+"""Per-step latency of SafetyLayer.command beside a reference-style ATACOM step: circle, 7-joint arm, air hockey.
 
 For each system and command level, one loop drives the layer along a trajectory and, at every
 state, times in turn (interleaved, so that load on a shared machine hits all alike):
 
-- ``layer``: ``SafetyLayer.command`` on the compiled map (the default);
-- ``layer_interpreted``: the same on CasADi's interpreted Functions (``compiled=False``);
+- ``layer``: ``SafetyLayer.command`` on the compiled discrete-time map (the default);
+- ``layer_euler``: the same with the paper's Euler map (``discretisation="euler"``): the ratio
+  ``layer / layer_euler`` is what the discrete-time consistency costs;
+- ``layer_interpreted``: the default on CasADi's interpreted Functions (``compiled=False``);
 - ``reference``: :class:`reference_step.ReferenceStep`, the step written the way the ATACOM
   reference code does it (scipy SVD pseudo-inverse and null space, an RREF basis, values and
   Jacobians from Python calls of CasADi Functions);
@@ -17,8 +19,8 @@ Then the layer and the reference each run alone along their own trajectory (same
 figures the latency targets are about: interleaved, each call follows the others' work, which
 evicts its caches.
 
-It checks, at every step, that the reference computes the same command as the layer up to the
-choice of basis: the same null-space projector ``N N^T``, and the layer's command recomputed
+The trajectory is the Euler layer's. It checks, at every step, that the reference computes the
+same command as the Euler layer up to the choice of basis: the same null-space projector ``N N^T``, and the layer's command recomputed
 from the reference's correction ``-J^+ (K_c c + J_x dx)`` with the layer's basis. It prints
 median and p99 in microseconds and the ratios, a line-timing breakdown of ``command`` (what
 the Python side costs around the compiled map), and writes all of it as JSON.
@@ -40,14 +42,30 @@ from reference_step import ReferenceStep, box_share  # noqa: E402
 
 DT = 0.01
 V_MAX, A_MAX = 1.5, 10.0
-TARGETS_US = {"circle": 25.0, "arm7": 60.0}  # layer.command median (BENCHMARKS.md)
+TARGETS_US = {"circle": 25.0, "arm7": 60.0, "air_hockey": 60.0}  # layer.command median (BENCHMARKS.md)
 TARGET_SPEEDUP = 5.0
+TARGET_DISCRETE_RATIO = 1.3  # discrete map / Euler map, layer.command medians
+
+
+def air_hockey_manifold():
+    """Air hockey's own manifold (15 rows on the iiwa), at the task's start, puck in place."""
+    import gymnasium as gym
+    import roscom_envs  # noqa: F401  (registers the task)
+    env = gym.make("roscom/AirHockeyHit-v0")
+    env.reset(seed=0)
+    task = env.unwrapped
+    state = task.manifold_state()
+    m = task.constraint_set().tighten(0.99, "cvar")
+    env.close()
+    # The puck is x, but no row depends on it: the loop's x = 0 (no x passed) changes no command.
+    return m, state["q"].copy(), state["p_nominal"].copy()
 
 
 def systems():
     circle, qc = circle_manifold()
     arm, qa = arm_manifold()
-    return {"circle": (circle, qc, None), "arm7": (arm, qa, np.array([0.0]))}
+    hockey, qh, ph = air_hockey_manifold()
+    return {"circle": (circle, qc, None), "arm7": (arm, qa, np.array([0.0])), "air_hockey": (hockey, qh, ph)}
 
 
 def make_layers(m, level, qp_solvers):
@@ -55,6 +73,7 @@ def make_layers(m, level, qp_solvers):
     if level == "acceleration":
         kw["acceleration_limit"] = A_MAX
     layers = {"layer": ro.SafetyLayer(m, DT, **kw),
+              "layer_euler": ro.SafetyLayer(m, DT, discretisation="euler", **kw),
               "layer_interpreted": ro.SafetyLayer(m, DT, compiled=False, **kw)}
     if level == "velocity":
         for solver in qp_solvers:
@@ -68,7 +87,7 @@ def run_level(m, q0, p, level, steps, qp_solvers, seed=1):
     """One interleaved loop; returns per-implementation times (us) and the agreement figures."""
     import time
     layers, ref = make_layers(m, level, qp_solvers)
-    main = layers["layer"]
+    main = layers["layer_euler"]
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, (steps, main.action_dim))
     q, dq = q0.copy(), np.zeros(m.nq)
@@ -108,12 +127,12 @@ def run_level(m, q0, p, level, steps, qp_solvers, seed=1):
             hi = np.minimum(main.acceleration_limit, (main.velocity_limit - dq) / DT)
         beta = box_share(corr[:nq], tangent[:nq], lo, hi)
         u_check = np.clip(corr[:nq] + beta * tangent[:nq], lo, hi)
-        command_err[i] = np.abs(u_check - out["layer"]).max()
+        command_err[i] = np.abs(u_check - out["layer_euler"]).max()
         correction_rel[i] = np.abs(corr).max()
         for name in qp_names[1:]:  # every QP backend gives the same projected command
             qp_disagreement = max(qp_disagreement, float(np.abs(out[name] - out[qp_names[0]]).max()))
-        # --- advance the state with the layer's command ---
-        u = out["layer"]
+        # --- advance the state with the Euler layer's command (the one the reference is checked against) ---
+        u = out["layer_euler"]
         if level == "velocity":
             q += DT * u
         else:
@@ -209,9 +228,15 @@ def main(argv=None):
             key = f"{sysname}/{level}"
             timing, check, layers = run_level(m, q0, p, level, steps, qp_solvers)
             speedup = timing["reference"]["median_us"] / timing["layer"]["median_us"]
+            ratio = timing["layer"]["median_us"] / timing["layer_euler"]["median_us"]
+            map_name = f"{level}_map"
+            fns = m.functions
             entry = {"rows": m.n_rows, "joints": m.nq, "tangent_dim": m.tangent_dim, "steps": steps,
                      "timing": timing, "check": check, "speedup_vs_reference": speedup,
-                     "speedup_vs_reference_p99": timing["reference"]["p99_us"] / timing["layer"]["p99_us"]}
+                     "speedup_vs_reference_p99": timing["reference"]["p99_us"] / timing["layer"]["p99_us"],
+                     "discrete_over_euler": ratio, "discrete_target_met": bool(ratio <= TARGET_DISCRETE_RATIO),
+                     "instructions": {"euler": fns[map_name].n_instructions(),
+                                      "discrete": fns[f"discrete_{map_name}"].n_instructions()}}
             if level == "velocity":
                 entry["target_median_us"] = TARGETS_US[sysname]
                 entry["target_met"] = bool(timing["layer"]["median_us"] <= TARGETS_US[sysname]
@@ -233,6 +258,8 @@ def main(argv=None):
             base = timing["layer"]["median_us"]
             for name, s in timing.items():
                 print(fmt(name, s, f"x{s['median_us'] / base:6.2f} of layer"))
+            print(f"discrete / euler map: {ratio:.2f}x (median, target <= {TARGET_DISCRETE_RATIO}); instructions "
+                  f"{entry['instructions']['discrete']} vs {entry['instructions']['euler']}")
             print(f"reference / layer: {speedup:.1f}x (median), {entry['speedup_vs_reference_p99']:.1f}x (p99) interleaved, "
                   f"{entry['speedup_alone']:.1f}x (median) each alone; "
                   f"agreement: projector {check['max_projector_error']:.1e}, command {check['max_command_error']:.1e}"

@@ -42,15 +42,16 @@ def _finite_stats(s):
 
 def test_layer_latency(tmp_path):
     res, out = _run("layer_latency", tmp_path, "--levels", "velocity")
-    for key in ("circle/velocity", "arm7/velocity"):
+    for key in ("circle/velocity", "arm7/velocity", "air_hockey/velocity"):
         entry = res[key]
-        for impl in ("layer", "layer_interpreted", "reference", "layer_qp_osqp", "layer_qp_daqp", "layer_alone",
-                     "reference_alone"):
+        for impl in ("layer", "layer_euler", "layer_interpreted", "reference", "layer_qp_osqp", "layer_qp_daqp",
+                     "layer_alone", "reference_alone"):
             _finite_stats(entry["timing"][impl])
-        assert entry["check"]["agree"], entry["check"]  # the reference-style step computes the same command
-        assert entry["speedup_vs_reference"] > 0
+        assert entry["check"]["agree"], entry["check"]  # the reference-style step computes the Euler map's command
+        assert entry["speedup_vs_reference"] > 0 and entry["discrete_over_euler"] > 0
+        assert entry["instructions"]["discrete"] > entry["instructions"]["euler"] > 0
         assert "map trigger (compiled C)" in entry["breakdown_us"]
-    assert "reference / layer" in out
+    assert "reference / layer" in out and "discrete / euler map" in out
 
 
 @pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
