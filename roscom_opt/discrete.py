@@ -11,7 +11,8 @@ invariance").
 Here the map is made consistent with the exact plant:
 
 - **Sampled targets.** Velocity level, on every row of ``c(q, s)``:
-  ``c(z + dt u) = (1 - K_c dt) c(z)``. Acceleration level, with the ZOH double
+  ``c(z + dt u) = (1 - K_c dt) c(z)``, except that a slack row found outside its bound
+  (a plant error or a binding box put it there) is brought back within the step. Acceleration level, with the ZOH double
   integrator and ``e`` the slack-free rows: the sampled viability of the step
   ``psi_k = (e(q_{k+1}) - (1 - K_c dt) e(q_k)) / dt + h(s_k + dt ds / 2)`` follows
   ``psi_k = (1 - K_v dt) psi_{k-1}``, the Euler discretisation of the cascade.

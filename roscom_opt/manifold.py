@@ -235,16 +235,22 @@ class ConstraintManifold:
             def predicted(u, slack=slack):
                 return e_fn(q + dt * u[:nq], x + dt * dx, p, r), slack + dt * u[nq:]
 
-            def residual(u, c_now=c_now, predicted=predicted):
+            # The sampled target: equality rows decay at rate K_c; a slack row outside its bound (the
+            # synchronised c > 0: a plant error or a binding box put it there) is brought back within
+            # the step, as far as the box allows, rather than left to decay across many samples.
+            target = ca.vertcat(*[(1 - K_c * dt) * (ca.fmin(c_now[i], 0.0) if has else c_now[i])
+                                  for i, has in enumerate(slack_mask)])
+
+            def residual(u, target=target, predicted=predicted):
                 e_next, s_next = predicted(u)
-                return e_next + h_rows(s_next) - (1 - K_c * dt) * c_now
+                return e_next + h_rows(s_next) - target
 
             def jacobian(u, slack=slack):
                 return jac_fn(q + dt * u[:nq], slack + dt * u[nq:], x + dt * dx, p, r)[0]
 
             u = chord_command(correction, tangent, beta, residual, jacobian, pinv, dt, nq, -v_max, v_max)
             e_next, _ = predicted(u)
-            excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * c_now), residual(u), slack_mask)
+            excess = row_excess(e_next, ca.SX.zeros(self.n_rows), residual(u), slack_mask)
             fns["discrete_velocity_map"] = _function(
                 "discrete_velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max, dt],
                 [u] + diag + [slack, e_next, excess], names_in + ["dt"], ["u"] + diag_names + discrete_names)
