@@ -2,6 +2,7 @@
 
     roscom train --env circle --algo roscom-ppo --seed 0 [--total-steps N] [--epochs E] [--run-dir DIR]
                  [--eta 0.99] [--risk cvar|var|cantelli|exact] [--noise known|online] [--mode nullspace|qp]
+                 [--discretisation discrete|euler]
                  [--eval-episodes K] [--config FILE] [--tensorboard] [--overwrite] [--no-progress]
     roscom train --resume RUN_DIR [--no-progress]
     roscom evaluate RUN_DIR [--episodes N] [--seed S] [--video FILE.gif|FILE.mp4] [--video-episodes K]
@@ -53,6 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--risk", choices=RISKS, default=None, help="tightening of the noisy constraints (ROSCOM)")
     t.add_argument("--noise", choices=NOISE_MODES, default=None, help="declared noise or online estimate (ROSCOM)")
     t.add_argument("--mode", choices=LAYER_MODES, default=None, help="safety layer: null-space map or QP")
+    t.add_argument("--discretisation", choices=DISCRETISATIONS, default=None,
+                   help="safety layer map: discrete (the default) or euler (the paper's, to reproduce it)")
     t.add_argument("--eval-episodes", type=int, default=None, help="episodes of the final evaluation")
     t.add_argument("--config", type=Path, default=None, help="a .json/.toml/.yaml config (TrainConfig keys)")
     t.add_argument("--tensorboard", action="store_true", default=None,
@@ -166,7 +169,8 @@ def _train_config(args) -> TrainConfig:
     data = read_config_file(args.config) if args.config is not None else {}
     overrides = {"env": args.env, "algo": args.algo, "seed": args.seed, "total_steps": args.total_steps,
                  "epochs": args.epochs, "n_steps": args.n_steps, "eta": args.eta, "risk": args.risk,
-                 "noise": args.noise, "mode": args.mode, "eval_episodes": args.eval_episodes,
+                 "noise": args.noise, "mode": args.mode, "discretisation": args.discretisation,
+                 "eval_episodes": args.eval_episodes,
                  "tensorboard": args.tensorboard}
     data.update({k: v for k, v in overrides.items() if v is not None})
     return TrainConfig.from_dict(data)

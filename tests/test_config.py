@@ -56,3 +56,17 @@ def test_config_files_toml_and_json(tmp_path):
     assert read_config_file(js)["algo"] == "atacom-ppo"
     with pytest.raises(InvalidParameterError, match="eta"):
         TrainConfig.from_dict({**c.to_dict(), "eta": 1.0})
+
+
+def test_discretisation_is_a_checked_key_and_old_runs_read_as_euler(tmp_path):
+    assert TrainConfig.for_env("circle").discretisation == "discrete"
+    assert TrainConfig.for_env("circle", discretisation="euler").discretisation == "euler"
+    with pytest.raises(InvalidParameterError, match="discretisation"):
+        TrainConfig.for_env("circle", discretisation="rk4")
+    # A run folder written before the key existed was trained with the only map there was: Euler.
+    data = TrainConfig.for_env("circle").to_dict()
+    del data["discretisation"]
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(data))
+    assert TrainConfig.from_run_file(path).discretisation == "euler"
+    assert TrainConfig.from_file(path).discretisation == "discrete"  # a user's config: the default

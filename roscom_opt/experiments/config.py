@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from ..discrete import DISCRETISATIONS
 from ..errors import InvalidParameterError
 
 RISKS = ("cvar", "var", "cantelli", "exact")
@@ -74,6 +75,7 @@ class TrainConfig:
     risk: str = "cvar"
     noise: str = "known"
     mode: str = "nullspace"
+    discretisation: str = "discrete"  # "euler": the paper's continuous-time map (SafetyLayer)
     # evaluation
     eval_episodes: int = 5        # final evaluation (summary.json, `roscom evaluate`)
     epoch_eval_episodes: int = 2  # deterministic episodes after every rollout (metrics.csv)
@@ -119,6 +121,16 @@ class TrainConfig:
     def from_file(cls, path: str | Path) -> "TrainConfig":
         """Load ``.json``, ``.toml`` or ``.yaml``/``.yml`` (see :func:`read_config_file`)."""
         return cls.from_dict(read_config_file(path))
+
+    @classmethod
+    def from_run_file(cls, path: str | Path) -> "TrainConfig":
+        """A run folder's ``config.json``: a key the run predates takes the value it was trained with.
+
+        A run writes every key, so a missing one means the run is older than the key; for most keys the
+        behaviour then was the default's, but not for those in :data:`RUN_DEFAULTS_BEFORE_KEY`.
+        """
+        data = read_config_file(path)
+        return cls.from_dict({**RUN_DEFAULTS_BEFORE_KEY, **data})
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -184,6 +196,7 @@ class TrainConfig:
         _choice("risk", self.risk, RISKS)
         _choice("noise", self.noise, NOISE_MODES)
         _choice("mode", self.mode, LAYER_MODES)
+        _choice("discretisation", self.discretisation, DISCRETISATIONS)
         _choice("activation", self.activation, ACTIVATIONS)
 
 
@@ -227,6 +240,9 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
 _INT = "int"
 _FLOAT = "float"
 _STR = "str"
+# Runs written before these keys existed were trained with these values (the Euler map was the only one).
+RUN_DEFAULTS_BEFORE_KEY = {"discretisation": "euler"}
+
 _INT_LIST = "list[int]"
 _DICT = "dict"
 _BOOL = "bool"
@@ -237,7 +253,7 @@ _TYPES: dict[str, tuple[str, bool]] = {  # key -> (kind, may be None)
     "gamma": (_FLOAT, False), "n_steps": (_INT, False), "epochs": (_INT, False),
     "clip_range": (_FLOAT, False), "net_arch": (_INT_LIST, False), "activation": (_STR, False),
     "eta": (_FLOAT, False), "ppo_epochs": (_INT, False), "gae_lambda": (_FLOAT, False),
-    "total_steps": (_INT, True), "risk": (_STR, False), "noise": (_STR, False), "mode": (_STR, False),
+    "total_steps": (_INT, True), "risk": (_STR, False), "noise": (_STR, False), "mode": (_STR, False), "discretisation": (_STR, False),
     "eval_episodes": (_INT, False), "epoch_eval_episodes": (_INT, False), "eval_seed": (_INT, True),
     "device": (_STR, False), "torch_threads": (_INT, False), "env_kwargs": (_DICT, False),
     "cost_limit": (_FLOAT, False), "target_kl": (_FLOAT, False), "tensorboard": (_BOOL, False),

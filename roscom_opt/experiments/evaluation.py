@@ -5,7 +5,6 @@ run folder it is handed, never from a path read out of a file.
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -42,7 +41,7 @@ def load_run(run_dir: str | Path):
     for name in ("config.json", "model.zip"):
         if not (run_dir / name).is_file():
             raise FileNotFoundError(f"{run_dir} is not a run folder: {name} is missing")
-    config = TrainConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
+    config = TrainConfig.from_run_file(run_dir / "config.json")
     return config, algorithm_spec(config.algo).load_model(run_dir / "model.zip", config)
 
 

@@ -105,13 +105,13 @@ def algorithm_spec(name: str) -> AlgorithmSpec:
 
 
 def make_safe_task(method: str) -> Callable[[TrainConfig], gym.Env]:
-    """``make_safe_env`` around the task, with the config's eta, risk, noise and layer mode."""
+    """``make_safe_env`` around the task, with the config's eta, risk, noise, layer mode and discretisation."""
 
     def build(config: TrainConfig) -> gym.Env:
         from ..wrappers import make_safe_env
 
         return make_safe_env(make_task(config), method=method, risk=config.risk, eta=config.eta,
-                             noise=config.noise, mode=config.mode)
+                             noise=config.noise, mode=config.mode, discretisation=config.discretisation)
 
     return build
 

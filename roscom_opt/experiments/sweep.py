@@ -49,8 +49,8 @@ def check_run_folder(run_dir: Path, config: Mapping[str, Any]) -> None:
     if not path.is_file():
         return
     try:
-        # Read as training reads it: a key TrainConfig gained after that run takes its default.
-        existing = TrainConfig.from_file(path).to_dict()
+        # Read as training reads it: a key TrainConfig gained after that run takes the value it ran with.
+        existing = TrainConfig.from_run_file(path).to_dict()
     except (OSError, ValueError) as exc:
         raise InvalidParameterError(f"{path} cannot be read ({exc}); remove the run folder to retrain it") from exc
     diff = sorted(k for k in set(existing) | set(config) if existing.get(k) != config.get(k))

@@ -249,7 +249,7 @@ def read_run_config(run_dir: str | Path) -> TrainConfig:
     path = Path(run_dir) / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{run_dir} is not a run folder: config.json is missing")
-    return TrainConfig.from_file(path)
+    return TrainConfig.from_run_file(path)
 
 
 def _refuse_completed(run_dir: Path) -> None:
