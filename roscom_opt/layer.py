@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import (ActionError, CodegenError, CompilerNotFoundError, InvalidParameterError, QPSolverError,
-                     StartOutsideError, StartOutsideWarning, StateError)
+                     StartOutsideError, StartOutsideWarning, StateError, shown)
 from .discrete import DISCRETISATIONS
 from .fastcall import BoundFunction
 from .manifold import ConstraintManifold
@@ -37,7 +37,7 @@ def _limit(value, n: int, name: str) -> np.ndarray:
         return np.full(n, np.inf)
     arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
     if np.any(np.isnan(arr)) or np.any(arr <= 0):
-        raise InvalidParameterError(f"{name} must be > 0 (inf for none), got {value!r}")
+        raise InvalidParameterError(f"{name} must be > 0 (inf for none), got {shown(value)}")
     return arr
 
 
@@ -83,10 +83,10 @@ class SafetyLayer:
         for name, value, allowed in (("level", level, LEVELS), ("mode", mode, MODES), ("qp_fallback", qp_fallback, FALLBACKS),
                                      ("discretisation", discretisation, DISCRETISATIONS)):
             if value not in allowed:
-                raise InvalidParameterError(f"{name} must be one of {allowed}, got {value!r}")
+                raise InvalidParameterError(f"{name} must be one of {allowed}, got {shown(value)}")
         for name, value in (("dt", dt), ("K_c", K_c), ("K_v", K_v)):
             if not np.isfinite(value) or value <= 0:
-                raise InvalidParameterError(f"{name} must be finite and > 0, got {value!r}")
+                raise InvalidParameterError(f"{name} must be finite and > 0, got {shown(value)}")
         self.manifold, self.level, self.mode = manifold, level, mode
         self.discretisation = discretisation
         self._discrete = discretisation == "discrete"
@@ -228,7 +228,7 @@ class SafetyLayer:
             raise ActionError(f"action must have {self.action_dim} elements, got shape {a.shape}")
         np.multiply(a.reshape(self.action_dim), self.action_scale, out=self._alpha)
         if not np.isfinite(self._alpha).all():
-            raise ActionError(f"action contains NaN or inf: {a!r}")
+            raise ActionError(f"action contains NaN or inf: {shown(a)}")
         self._copy_state(q, dq, x, dx, p)
         self._update_offsets()
         self._map.trigger()
@@ -239,7 +239,7 @@ class SafetyLayer:
             self._reinitialise_basis()
         u = self._u
         if not np.isfinite(u).all():
-            raise StateError(f"safety layer produced a non-finite command {u!r} at q={self._q!r}")
+            raise StateError(f"safety layer produced a non-finite command {shown(u)} at q={shown(self._q)}")
         pivot = out["smallest_pivot"][0]
         d = self.diagnostics
         d["smallest_pivot"] = pivot
@@ -297,7 +297,7 @@ class SafetyLayer:
                 raise StateError(f"{name} must have {target.size} elements, got shape {arr.shape}")
             target[:] = arr.reshape(target.size)
             if not np.isfinite(target).all():
-                raise StateError(f"{name} contains NaN or inf: {arr!r}")
+                raise StateError(f"{name} contains NaN or inf: {shown(arr)}")
 
     def _reinitialise_basis(self) -> None:
         """Consecutive null spaces were too far apart for the polar iteration: restart it from an SVD."""

@@ -72,7 +72,13 @@ class Slack:
 
 
 class ConstraintManifold:
-    """A :class:`~roscom_opt.constraints.ConstraintSet` tightened to hold with probability ``eta``."""
+    """A :class:`~roscom_opt.constraints.ConstraintSet` tightened to hold with probability ``eta``.
+
+    ``bounds`` maps each constraint to the tightened interval of its expression: ``(-inf, b)`` for an
+    inequality; for an equality with a tolerance, the band ``(lo, hi)`` the layer keeps it in; for an
+    equality with ``tolerance=0``, the eta-band in which the true surface lies: the layer then holds
+    the mean surface ``f = -mu``, and the band is reported, not a band to move in (``docs/math.md``).
+    """
 
     def __init__(self, cset, eta: float | Mapping[str, float] = 0.99, risk: str = "cvar",
                  slack: str = "square", slack_beta: float = 10.0, rank_tol: float = 1e-4):

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import nnls
 
-from .errors import InvalidParameterError, QPSolverError
+from .errors import InvalidParameterError, QPSolverError, shown
 
 # DAQP's exit flags (https://darnstrom.github.io/daqp/parameters).
 _DAQP_STATUS = {1: "solved", 2: "solved (soft constraints)", -1: "primal infeasible", -2: "cycling",
@@ -55,7 +55,7 @@ class ProjectionQP:
     def __init__(self, n: int, n_eq: int, n_in: int, solver: str = "osqp", tolerance: float = 1e-9,
                  max_iter: int = 20000):
         if tolerance <= 0 or not np.isfinite(tolerance):
-            raise InvalidParameterError(f"QP tolerance must be finite and > 0, got {tolerance!r}")
+            raise InvalidParameterError(f"QP tolerance must be finite and > 0, got {shown(tolerance)}")
         self.n, self.n_eq, self.n_in = n, n_eq, n_in
         self.m = n_eq + n_in
         self.solver = solver

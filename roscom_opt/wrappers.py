@@ -22,7 +22,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 
-from .errors import InvalidParameterError
+from .errors import InvalidParameterError, shown
 from .fastcall import BoundFunction
 from .layer import SafetyLayer
 from .noise import Gaussian, OnlineGaussian
@@ -65,10 +65,10 @@ class SafeActionWrapper(gym.Wrapper):
         self.parameters = parameters
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(layer.action_dim,), dtype=np.float32)
         if int(retighten_every) < 1:
-            raise InvalidParameterError(f"retighten_every must be >= 1, got {retighten_every!r}")
+            raise InvalidParameterError(f"retighten_every must be >= 1, got {shown(retighten_every)}")
         self.retighten_every = int(retighten_every)
         if not fault_speed_factor > 1.0:
-            raise InvalidParameterError(f"fault_speed_factor must be > 1, got {fault_speed_factor!r}")
+            raise InvalidParameterError(f"fault_speed_factor must be > 1, got {shown(fault_speed_factor)}")
         self.fault_speed_factor = float(fault_speed_factor)
         m = layer.manifold
         self._q, self._x = np.zeros(m.nq), np.zeros(m.nx)
