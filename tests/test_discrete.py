@@ -127,20 +127,21 @@ def test_predicted_excess_reports_a_binding_box():
 
 
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
-def test_generated_c_runs_the_same_rollout_as_python(level):
-    m = arm_set().tighten(0.99, "cvar")
-    kwargs = dict(level=level, velocity_limit=2.0, acceleration_limit=20.0)
+@pytest.mark.parametrize("name", ["arm3", "arm7"])
+def test_generated_c_runs_the_same_rollout_as_python(name, level):
+    m, q, x, dx, p, v_max, a_max = _system(name)
+    kwargs = dict(level=level, velocity_limit=v_max, acceleration_limit=a_max)
     compiled, interpreted = ro.SafetyLayer(m, DT, compiled=True, **kwargs), ro.SafetyLayer(m, DT, compiled=False,
                                                                                            **kwargs)
-    q, dq, dx = ARM_Q0.copy(), np.zeros(3), np.array([0.1, -0.05])
-    x = ARM_X0.copy()
+    assert compiled.compiled
+    dq = np.zeros(m.nq)
     for layer in (compiled, interpreted):
-        layer.reset(q, dq, x, ARM_P0, dx)
+        layer.reset(q, dq, x, p, dx)
     rng = np.random.default_rng(5)
     for _ in range(300):
-        alpha = rng.uniform(-1, 1, 3)
-        a = compiled.command(alpha, q, dq, x, dx, ARM_P0)
-        b = interpreted.command(alpha, q, dq, x, dx, ARM_P0)
+        alpha = rng.uniform(-1, 1, m.tangent_dim)
+        a = compiled.command(alpha, q, dq, x, dx, p)
+        b = interpreted.command(alpha, q, dq, x, dx, p)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
         q, dq = integrate(level, q, dq, a, DT)
         x = x + DT * dx
