@@ -32,11 +32,11 @@ def _actions(kind, k, n, rng):
     return np.sin(0.02 * k * (1.0 + np.arange(n)))
 
 
-def _misses(name, level, actions, discretisation, steps=STEPS):
+def _misses(name, level, actions, discretisation, steps=STEPS, mode="nullspace"):
     """Worst miss of the sampled target over the steps whose box left room; also how close rows came."""
     m, q, x, dx, p, v_max, a_max = _system(name)
     layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=v_max, acceleration_limit=a_max, K_c=K_C, K_v=K_V,
-                           discretisation=discretisation)
+                           discretisation=discretisation, mode=mode)
     rng = np.random.default_rng(0)
     dq = np.zeros(m.nq)
     layer.reset(q, dq, x, p, dx)
@@ -75,6 +75,14 @@ def test_sampled_target_is_met_under_the_exact_plant(name, level, actions):
     assert free >= 0.95 * STEPS  # the box left room on nearly every step, so the claim is tested on them
     assert closest < 1e-3  # some row came within a millimetre of its bound (or past it where the box bound)
     assert worst <= 1e-6
+
+
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+@pytest.mark.parametrize("name", ["arm3", "arm7"])
+def test_qp_mode_meets_the_sampled_target_too(name, level):
+    """QP rows at the prediction (velocity) or on the next velocity (acceleration) on top of the discrete map."""
+    worst, _, free = _misses(name, level, "random", "discrete", mode="qp")
+    assert free >= 0.95 * STEPS and worst <= 1e-6
 
 
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
