@@ -7,6 +7,7 @@ discrete-time null-space map (the default), the paper's Euler map, and QP mode.
 
     python scripts/verification_tables.py [--task circle|air_hockey] [--steps 100000] [--seeds 0 1 2]
         [--variants discrete euler qp] [--out results/verification]
+    python scripts/verification_tables.py --summarise results/verification/air_hockey.json
 """
 from __future__ import annotations
 
@@ -52,6 +53,33 @@ def table(results) -> str:
     return "\n".join(lines)
 
 
+def summary(results) -> str:
+    """One line per layer variant, risk, eta and constraint that any seed saw violated: seeds pooled.
+
+    Violations and nominal excursions are summed over the seeds; the 95% upper bound is the
+    largest of the seeds' (each seed is its own certification), "kept" whether every seed kept it.
+    """
+    groups: dict = {}
+    for res in results:
+        for r in res["reports"]:
+            key = (res["law"], res["risk"], res["eta"], res["variant"], r["name"], r["kind"])
+            groups.setdefault(key, []).append(r)
+    lines = ["| noise law | risk | eta | layer | constraint | seeds | steps | violations | max 95% upper | promised "
+             "| worst excess | kept (all seeds) | nominal past bound | worst nominal |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (law, risk, eta, variant, name, kind), reports in groups.items():
+        if not any(r["violations"] or r["nominal_violations"] for r in reports):
+            continue
+        lines.append(f"| {law} | {risk} | {eta} | {variant} | {name} ({kind}) | {len(reports)} | "
+                     f"{sum(r['steps'] for r in reports)} | {sum(r['violations'] for r in reports)} | "
+                     f"{max(r['upper_95'] for r in reports):.5f} | {reports[0]['promised']:.3f} | "
+                     f"{max(r['worst_excess'] for r in reports):.1e} | "
+                     f"{'yes' if all(r['kept'] for r in reports) else '**no**'} | "
+                     f"{sum(r['nominal_violations'] for r in reports)} | "
+                     f"{max(r['worst_nominal_excess'] for r in reports):.1e} |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100_000)
@@ -61,7 +89,12 @@ def main(argv=None):
     ap.add_argument("--task", choices=sorted(TASKS), default="circle")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--summarise", type=Path, default=None, metavar="FILE.json",
+                    help="print the pooled summary of a finished table instead of running one")
     args = ap.parse_args(argv)
+    if args.summarise is not None:
+        print(summary(json.loads(args.summarise.read_text())))
+        return
     grid = [(*cell, variant, seed) for variant in args.variants for seed in args.seeds
             for cell in (GRID if args.task == "circle" else AIR_HOCKEY_GRID)]
     args.out.mkdir(parents=True, exist_ok=True)
@@ -87,6 +120,7 @@ def main(argv=None):
     text = table(results)
     (args.out / f"{name}.md").write_text(text + "\n")
     print(text)
+    print(summary(results))
 
 
 if __name__ == "__main__":
