@@ -43,10 +43,12 @@ import casadi as ca
 from .tangent import DampedPseudoInverse, box_share_sym
 
 DISCRETISATIONS = ("discrete", "euler")
-# Measured on the air-hockey arm and the 7-joint arm at full speed (tests/test_discrete.py,
-# benchmarks/discrete_residual.py): the sampled residual falls by 1-3 orders of magnitude per
-# iteration, and three leave it below 1e-9 where two left up to 1e-7.
-CHORD_ITERATIONS = 3
+# One Newton step, then chord steps. On the air-hockey arm under the exact plant (dt 0.02, the
+# worst-case policy: `roscom verify --constraints examples/air_hockey_arm.py --policy boundary
+# --steps 20000`, its "nominal" columns), three iterations left noise-free rows up to 3.4e-6 past
+# their bounds on 18 steps, five leave 2.4e-8 on 3; each iteration adds about 3% to the 7-joint
+# arm's map (the instruction counts that benchmarks/layer_latency.py prints).
+CHORD_ITERATIONS = 5
 
 
 def chord_command(correction: ca.SX, tangent: ca.SX, beta: ca.SX, residual: Callable[[ca.SX], ca.SX],
