@@ -21,15 +21,33 @@ def us(s):
 
 
 def layer_table(doc):
-    r = doc["results"]
-    lines = ["| system / level | layer alone | layer (interleaved) | interpreted | reference-style alone | reference (interleaved) | reference / layer (alone; interleaved) | agreement (projector, command) |",
-             "|---|---|---|---|---|---|---|---|"]
+    results = doc["results"]
+    r = {key: e for key, e in results.items() if "joints" in e}
+    lines = ["| system / level | layer alone | layer (interleaved) | Euler map (interleaved) | interpreted | reference alone | reference (interleaved) | reference / layer (alone; interleaved) | agreement: projector; command where no limit binds (steps) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for key, e in r.items():
-        t = e["timing"]
+        t, c = e["timing"], e["check"]
         lines.append(f"| {key} ({e['joints']} joints, {e['rows']} rows) | {us(t['layer_alone'])} | {us(t['layer'])} | "
-                     f"{us(t['layer_interpreted'])} | {us(t['reference_alone'])} | {us(t['reference'])} | "
-                     f"{e['speedup_alone']:.1f}x; {e['speedup_vs_reference']:.1f}x | "
-                     f"{e['check']['max_projector_error']:.0e}, {e['check']['max_command_error']:.0e} |")
+                     f"{us(t['layer_euler'])} | {us(t['layer_interpreted'])} | {us(t['reference_alone'])} | "
+                     f"{us(t['reference'])} | {e['speedup_alone']:.1f}x; {e['speedup_vs_reference']:.1f}x | "
+                     f"{c['max_projector_error']:.0e}; {c['max_command_error_free_steps']:.0e} "
+                     f"({c['free_steps']} of {e['steps']}) |")
+    lines.append("")
+    for key, e in r.items():
+        versions = e.get("reference_versions_over_reference")
+        if versions:
+            t = e["timing"]
+            lines.append(f"- {key}, the reference with other user functions (interleaved, x of `reference`): "
+                         + ", ".join(f"{name} {us(t[name])} us ({x:.2f}x)" for name, x in versions.items())
+                         + f"; same command to {e['check']['max_reference_version_disagreement']:.0e}; "
+                         f"layer / reference_numpy {t['reference_numpy']['median_us'] / t['layer']['median_us']:.1f}x")
+    real = results.get("real_reference/circle_acceleration")
+    if real:
+        t = real["timing"]
+        lines.append(f"- the reference's own circle step (commit {(real['commit'] or 'unknown')[:7]}, {real['steps']} "
+                     f"steps, interleaved, its gains): {us(t['real_reference'])} us; "
+                     + ", ".join(f"{name} {us(t[name])} us ({x:.2f}x), command to {real['max_command_difference'][name]:.0e}"
+                                 for name, x in real["over_real_reference"].items()))
     lines.append("")
     lines.append("| system (velocity) | layer, mode=nullspace | mode=qp, osqp | mode=qp, daqp | qp osqp / daqp |")
     lines.append("|---|---|---|---|---|")

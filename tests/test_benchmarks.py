@@ -41,17 +41,74 @@ def _finite_stats(s):
 
 
 def test_layer_latency(tmp_path):
-    res, out = _run("layer_latency", tmp_path, "--levels", "velocity")
-    for key in ("circle/velocity", "arm7/velocity", "air_hockey/velocity"):
+    res, out = _run("layer_latency", tmp_path)
+    for key in ("circle/velocity", "circle/acceleration", "arm7/velocity", "arm7/acceleration",
+                "air_hockey/velocity", "air_hockey/acceleration"):
         entry = res[key]
-        for impl in ("layer", "layer_euler", "layer_interpreted", "reference", "layer_qp_osqp", "layer_qp_daqp",
-                     "layer_alone", "reference_alone"):
+        impls = ["layer", "layer_euler", "layer_interpreted", "reference", "layer_alone", "reference_alone"]
+        if key.endswith("velocity"):
+            impls += ["layer_qp_osqp", "layer_qp_daqp"]
+        if key.startswith("circle"):
+            impls += ["reference_numpy", "reference_call"]
+        for impl in impls:
             _finite_stats(entry["timing"][impl])
-        assert entry["check"]["agree"], entry["check"]  # the reference-style step computes the Euler map's command
+        # The reference's step and the Euler layer: same null space everywhere, same command wherever no
+        # limit binds in either (and such steps exist); its versions with other user functions, same command.
+        check = entry["check"]
+        assert check["agree"], check
+        assert check["free_steps"] >= entry["steps"] // 4, check
         assert entry["speedup_vs_reference"] > 0 and entry["discrete_over_euler"] > 0
         assert entry["instructions"]["discrete"] > entry["instructions"]["euler"] > 0
         assert "map trigger (compiled C)" in entry["breakdown_us"]
+    assert set(res["circle/acceleration"]["reference_versions_over_reference"]) == {"reference_numpy", "reference_call"}
     assert "reference / layer" in out and "discrete / euler map" in out
+
+
+def test_reference_step_rules(monkeypatch):
+    """reference_step keeps the reference's rules: the K_q limit, the slack at the unclipped rate, the clipped
+    action, a viability gain per constraint; and its three kinds of user function give the same command."""
+    import numpy as np
+    monkeypatch.syspath_prepend(str(BENCH))
+    from _common import circle_manifold
+    from layer_latency import circle_by_hand
+    from reference_step import ReferenceStep
+
+    m, _ = circle_manifold()
+    K = {"circle": 0.5, "floor": 2.0}
+    kw = dict(K_c=20.0, K_q=20.0, velocity_limit=1.0, acceleration_limit=10.0)
+    steps = [ReferenceStep(m, 0.01, "acceleration", K=K, via="buffer", **kw),
+             ReferenceStep(m, 0.01, "acceleration", K=K, via="call", **kw),
+             ReferenceStep(m, 0.01, "acceleration", constraints=circle_by_hand(m, K), **kw)]
+    q, dq = np.array([0.97, -0.2]), np.array([0.95, 0.9])
+    r = m.offsets
+    n = np.linalg.norm(q)
+    e = np.array([n - 1 - r[0], -q[1] - 0.5 - r[1]])
+    J = np.array([q / n, [0.0, -1.0]])
+    b = np.array([(dq @ dq - (q @ dq) ** 2 / n ** 2) / n, 0.0])
+    gains = np.array([K["circle"], K["floor"]])
+    s0 = np.sqrt(max(-2 * (e[1] + gains[1] * J[1] @ dq), 0.0))
+    lo = np.minimum(np.maximum(-10.0, -20.0 * (dq + 1.0)), 10.0)
+    hi = np.maximum(np.minimum(10.0, -20.0 * (dq - 1.0)), -10.0)
+    commands, binds = [], False
+    for step in steps:
+        for alpha in (np.array([1.0]), np.array([-1.0]), np.array([3.0])):
+            step.reset(q, dq)
+            assert np.allclose(step.s, [s0], atol=1e-12)
+            u = step.command(alpha, q, dq)
+            full = step.correction() + step.last["tangent"]
+            J_c = np.array([[*(gains[0] * J[0]), 0.0], [*(gains[1] * J[1]), s0]])
+            rows = e + gains * (J @ dq) + np.array([0.0, s0 ** 2 / 2])
+            psi = J @ dq + gains * b
+            assert np.allclose(J_c @ step.correction(), -(psi + 20.0 * rows), atol=1e-10)
+            assert np.allclose(u, np.clip(full[:2], lo, hi), atol=1e-12)
+            assert np.allclose(step.s, s0 + 0.01 * full[2:], atol=1e-12)
+            binds |= bool(np.any(full[:2] != u))
+            commands.append(u)
+    assert binds  # the state is chosen so that the K_q rule cuts the command
+    for i in range(3):  # alpha = 3 is clipped to 1; every kind of user function gives the same command
+        assert np.allclose(commands[3 * i + 2], commands[3 * i], atol=1e-12)
+        assert np.allclose(commands[3 * i], commands[0], atol=1e-12)
+        assert np.allclose(commands[3 * i + 1], commands[1], atol=1e-12)
 
 
 @pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
