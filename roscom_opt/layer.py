@@ -30,6 +30,9 @@ MODES = ("nullspace", "qp")
 FALLBACKS = ("nullspace", "stop", "raise")
 BASIS_TOLERANCE = 1e-9
 START_TOLERANCE = 1e-9  # a start this close to a bound counts as on it (round-off of the rows)
+# A slack past this has run away: h(s) would claim 5e5 of room, where rows are metres or radians
+# (their rates at the acceleration level). Only a plant that stopped following the commands gets there.
+SLACK_LIMIT = 1e3
 
 
 def _limit(value, n: int, name: str) -> np.ndarray:
@@ -92,6 +95,7 @@ class SafetyLayer:
         self._discrete = discretisation == "discrete"
         self._map_name = ("discrete_" if self._discrete else "") + f"{level}_map"
         self._rows_name = "constraint_rows" if level == "velocity" else "viability_rows"
+        self._cascade = self._discrete and level == "acceleration"
         if tracking_margin and not self._discrete:
             raise InvalidParameterError("tracking_margin needs discretisation='discrete' (it uses its prediction)")
         self._tracking = TrackingMargin(manifold) if (self._discrete if tracking_margin is None else tracking_margin) \
@@ -118,7 +122,7 @@ class SafetyLayer:
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
         self.diagnostics = {"rank_deficient": False, "smallest_pivot": np.inf, "basis_resets": 0,
                             "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0,
-                            "tracking_margin": 0.0}
+                            "tracking_margin": 0.0, "cascade_restarts": 0}
         self._ready = False
 
     # ----- set-up ------------------------------------------------------------
@@ -214,7 +218,7 @@ class SafetyLayer:
             self._map.trigger()
             self._psi_prev[:] = self._map.out["psi_start"]
         self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
-                                predicted_excess=0.0,
+                                predicted_excess=0.0, cascade_restarts=0,
                                 start_violation=float(max(0.0, positions[self._slack_rows].max(initial=0.0))))
         self._ready = True
 
@@ -238,6 +242,8 @@ class SafetyLayer:
         if out["basis_defect"][0] > BASIS_TOLERANCE:
             self._reinitialise_basis()
         u = self._u
+        if self._cascade and not (np.isfinite(u).all() and np.abs(self._s).max(initial=0.0) <= SLACK_LIMIT):
+            self._restart_cascade()
         if not np.isfinite(u).all():
             raise StateError(f"safety layer produced a non-finite command {shown(u)} at q={shown(self._q)}")
         pivot = out["smallest_pivot"][0]
@@ -298,6 +304,24 @@ class SafetyLayer:
             target[:] = arr.reshape(target.size)
             if not np.isfinite(target).all():
                 raise StateError(f"{name} contains NaN or inf: {shown(arr)}")
+
+    def _restart_cascade(self) -> None:
+        """The plant stopped following (blocked, or a state set anew without reset): start afresh here.
+
+        The acceleration level's sampled cascade follows its own memory, which assumes the plant moved
+        as commanded; where it did not for many steps the slack can run away. Recovery is what a reset
+        does, at this state: slack from the viability rows, memory from the Euler step.
+        """
+        m = self.manifold
+        self._rows.trigger()
+        self._s[:] = m.slack_from_rows(self._rows.out["rows"])
+        self._map.trigger()
+        self._psi_prev[:] = self._map.out["psi_start"]
+        self._map.trigger()
+        self.diagnostics["cascade_restarts"] += 1
+        warnings.warn(f"safety layer: the plant did not follow the commands; the acceleration cascade restarted "
+                      f"at q={shown(self._q)} (diagnostics['cascade_restarts'] = "
+                      f"{self.diagnostics['cascade_restarts']})", RuntimeWarning, stacklevel=3)
 
     def _reinitialise_basis(self) -> None:
         """Consecutive null spaces were too far apart for the polar iteration: restart it from an SVD."""

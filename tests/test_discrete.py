@@ -153,3 +153,19 @@ def test_generated_c_runs_the_same_rollout_as_python(name, level):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
         q, dq = integrate(level, q, dq, a, DT)
         x = x + DT * dx
+
+
+def test_a_runaway_slack_restarts_the_cascade_instead_of_failing():
+    """A plant that stops following (blocked, or a state set anew) can drive the acceleration cascade's
+    slack off: the layer restarts it at the current state, says so, and keeps a finite command."""
+    m = arm_set().tighten(0.99, "cvar")
+    layer = ro.SafetyLayer(m, DT, level="acceleration", velocity_limit=2.0, acceleration_limit=20.0)
+    dq = np.zeros(3)
+    layer.reset(ARM_Q0, dq, ARM_X0, ARM_P0)
+    expected = layer.slack.copy()
+    layer.slack[:] = 1e6  # what many steps of a plant that does not move leave behind
+    with pytest.warns(RuntimeWarning, match="cascade restarted"):
+        u = layer.command(np.zeros(3), ARM_Q0, dq, ARM_X0, None, ARM_P0)
+    assert layer.diagnostics["cascade_restarts"] == 1
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 20.0)
+    assert np.max(np.abs(layer.slack - expected)) < 1.0  # back at the slack a reset gives, one step on
