@@ -157,12 +157,13 @@ class SafetyLayer:
         # The offsets the Functions see: the manifold's (which re-tightening updates in place), less the
         # tracking margin; with the raw row values predicted for the next sample and measured at it.
         self._r = m.offsets.copy()
-        self._predicted, self._measured = np.zeros(m.n_rows), np.zeros(m.n_rows)
+        self._predicted = np.zeros(m.n_rows)
         self._has_prediction = False
         inputs = {"q": self._q, "s": self._s, "x": self._x, "p": self._p, "r": self._r, "dx": self._dx,
                   "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([float(K_c)]),
                   "K_v": np.array([float(K_v)]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
-                  "dt": np.array([self.dt]), "dq": self._dq, "psi_prev": self._psi_prev}
+                  "dt": np.array([self.dt]), "dq": self._dq, "psi_prev": self._psi_prev,
+                  "predicted_prev": self._predicted}
         self._map = BoundFunction(self._functions[self._map_name], inputs)
         self._jac = BoundFunction(self._functions["manifold_jacobian"], inputs)
         self._rows = BoundFunction(self._functions[self._rows_name], inputs)
@@ -237,9 +238,9 @@ class SafetyLayer:
         self._update_offsets()
         self._map.trigger()
         out = self._map.out
-        if self._discrete:
-            self._s[:] = out["s_sync"]  # the slack the map used, synchronised where it claimed too much room
         if out["basis_defect"][0] > BASIS_TOLERANCE:
+            if self._discrete:
+                self._s[:] = out["s_sync"]  # the slack the map used, synchronised where it claimed too much room
             self._reinitialise_basis()
         u = self._u
         if self._cascade and not (np.isfinite(u).all() and np.abs(self._s).max(initial=0.0) <= SLACK_LIMIT):
@@ -258,8 +259,16 @@ class SafetyLayer:
         if self._qp is not None:
             command = self._project(command)
         if self._tracking is not None:
-            self._track(out, command, u[:self.nq])
-        self._s += self.dt * u[self.nq:]
+            if self._has_prediction and self._tracking.accumulate(out["innovation_moments"]):
+                d["tracking_margin"] = float(self._tracking.margin.max(initial=0.0))
+            self._predicted[:] = out["predicted"]
+            if self._qp is not None:
+                self._shift_prediction(command, u[:self.nq])
+            self._has_prediction = True
+        if self._discrete:
+            self._s[:] = out["s_next"]  # the synchronised slack, integrated: one copy
+        else:
+            self._s += self.dt * u[self.nq:]
         if self._discrete and self.level == "acceleration":
             self._psi_prev[:] = out["psi"]
             if self._qp is not None:
@@ -273,18 +282,10 @@ class SafetyLayer:
         else:
             np.subtract(self.manifold.offsets, self._tracking.margin, out=self._r)
 
-    def _track(self, out, command: np.ndarray, map_command: np.ndarray) -> None:
-        """The innovation of the last prediction, then this step's prediction, both as raw row values."""
-        if self._has_prediction:
-            np.add(out["g_rows"], self._r, out=self._measured)
-            self._tracking.update(self._measured, self._predicted)
-            self.diagnostics["tracking_margin"] = float(self._tracking.margin.max(initial=0.0))
-        np.add(out["e_next"], self._r, out=self._predicted)
-        if self._qp is not None:
-            # The map predicted its own command; the projection moved it, and the rows with it (to first order).
-            reach = self.dt if self.level == "velocity" else 0.5 * self.dt ** 2
-            self._predicted += reach * (self._J_q @ (command - map_command))
-        self._has_prediction = True
+    def _shift_prediction(self, command: np.ndarray, map_command: np.ndarray) -> None:
+        """The map predicted its own command; the projection moved it, and the rows with it (to first order)."""
+        reach = self.dt if self.level == "velocity" else 0.5 * self.dt ** 2
+        self._predicted += reach * (self._J_q @ (command - map_command))
 
     @property
     def tracking(self) -> TrackingMargin | None:
@@ -306,7 +307,7 @@ class SafetyLayer:
                 raise StateError(f"{name} contains NaN or inf: {shown(arr)}")
 
     def _restart_cascade(self) -> None:
-        """The plant stopped following (blocked, or a state set anew without reset): start afresh here.
+        """The slack ran away (the plant stopped following, or the QP moved the commands): start afresh here.
 
         The acceleration level's sampled cascade follows its own memory, which assumes the plant moved
         as commanded; where it did not for many steps the slack can run away. Recovery is what a reset
@@ -319,9 +320,10 @@ class SafetyLayer:
         self._psi_prev[:] = self._map.out["psi_start"]
         self._map.trigger()
         self.diagnostics["cascade_restarts"] += 1
-        warnings.warn(f"safety layer: the plant did not follow the commands; the acceleration cascade restarted "
-                      f"at q={shown(self._q)} (diagnostics['cascade_restarts'] = "
-                      f"{self.diagnostics['cascade_restarts']})", RuntimeWarning, stacklevel=3)
+        warnings.warn(f"safety layer: the acceleration cascade's slack ran away (|s| > {SLACK_LIMIT:g}: a plant that "
+                      f"did not follow the commands, or a QP projection far from them); restarted at "
+                      f"q={shown(self._q)} (diagnostics['cascade_restarts'] = {self.diagnostics['cascade_restarts']})",
+                      RuntimeWarning, stacklevel=3)
 
     def _reinitialise_basis(self) -> None:
         """Consecutive null spaces were too far apart for the polar iteration: restart it from an SVD."""

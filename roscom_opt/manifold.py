@@ -214,7 +214,11 @@ class ConstraintManifold:
         v_max, a_max = ca.SX.sym("v_max", nq), ca.SX.sym("a_max", nq)
         dq = ca.SX.sym("dq", nq)
         diag_names = ["N", "c", "g_rows", "J_q", "J_x_dx", "smallest_pivot", "basis_defect"]
-        discrete_names = ["s_sync", "e_next", "predicted_excess"]
+        discrete_names = ["s_sync", "s_next", "e_next", "predicted_excess", "predicted", "innovation_moments"]
+        # The tracking margin's inputs: the raw rows (offsets added back) this step was predicted to reach.
+        predicted_prev = ca.SX.sym("predicted_prev", self.n_rows)
+        innovation = g_rows + r - predicted_prev
+        moments = ca.vertcat(innovation, innovation * innovation)
 
         def tangent_at(slack):
             Jz, Jx = jac_fn(q, slack, x, p, r)
@@ -258,8 +262,10 @@ class ConstraintManifold:
             e_next, _ = predicted(u)
             excess = row_excess(e_next, ca.SX.zeros(self.n_rows), residual(u), slack_mask)
             fns["discrete_velocity_map"] = _function(
-                "discrete_velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max, dt],
-                [u] + diag + [slack, e_next, excess], names_in + ["dt"], ["u"] + diag_names + discrete_names)
+                "discrete_velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max, dt, predicted_prev],
+                [u] + diag + [slack, slack + dt * u[nq:], e_next, excess, e_next + r, moments],
+                names_in + ["dt", "predicted_prev"],
+                ["u"] + diag_names + discrete_names)
 
         # Acceleration level (the reference ATACOM): the slack sits on the viability
         # constraint psi = J_q dq + J_x dx + K_c * e + h(s), so that psi = 0 makes
@@ -346,9 +352,10 @@ class ConstraintManifold:
         # (its sampled viability, one decay step back), so that a reset does not jolt the command.
         euler = _clipped(correction + beta * tangent, nq, lo, hi)
         fns["discrete_acceleration_map"] = _function(
-            "discrete_acceleration_map", acc_in + [psi_prev],
-            [u] + diag + [s, e_next, excess, remembered(u), remembered(euler) / (1 - K_v * dt)],
-            acc_names + ["psi_prev"], ["u"] + diag_names + discrete_names + ["psi", "psi_start"])
+            "discrete_acceleration_map", acc_in + [psi_prev, predicted_prev],
+            [u] + diag + [s, s + dt * u[nq:], e_next, excess, e_next + r, moments, remembered(u),
+                          remembered(euler) / (1 - K_v * dt)],
+            acc_names + ["psi_prev", "predicted_prev"], ["u"] + diag_names + discrete_names + ["psi", "psi_start"])
         fns["constraint_rows"] = _function("constraint_rows", [q, x, p, r], [g_rows], ["q", "x", "p", "r"], ["rows"])
         fns["viability_rows"] = _function(
             "viability_rows", [q, x, p, r, dq, dx, K_c], [viability_free],

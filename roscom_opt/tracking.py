@@ -22,15 +22,24 @@ from . import risk
 from .errors import InvalidParameterError
 
 MIN_SAMPLES = 30
+REFRESH = 10  # steps between margin updates: the moments move slowly
 
 
 class TrackingMargin:
-    """Welford estimates of each slack row's one-step prediction error, and the margins they call for."""
+    """Running moments of each slack row's one-step prediction error, and the margins they call for.
 
-    def __init__(self, manifold, min_samples: int = MIN_SAMPLES):
+    The discrete maps compute each step's innovation and its square in compiled code
+    (``innovation_moments``); here they are only summed (one numpy call a step) and the
+    margins refreshed every ``refresh`` steps, so the hot path stays within a few microseconds
+    of the Euler map's.
+    """
+
+    def __init__(self, manifold, min_samples: int = MIN_SAMPLES, refresh: int = REFRESH):
         if int(min_samples) < 2:
             raise InvalidParameterError(f"tracking min_samples must be >= 2, got {min_samples!r}")
-        self.min_samples = int(min_samples)
+        if int(refresh) < 1:
+            raise InvalidParameterError(f"tracking refresh must be >= 1, got {refresh!r}")
+        self.min_samples, self.refresh = int(min_samples), int(refresh)
         m = manifold
         self.rows = np.array([i for i, row in enumerate(m.rows) if row.has_slack], dtype=int)
         measure = "var" if m.risk == "exact" else m.risk
@@ -44,26 +53,33 @@ class TrackingMargin:
         self._kappa, self._sigma = np.array(kappas), np.array(sigmas)
         self.margin = np.zeros(m.n_rows)
         self._n = 0
-        self._mean = np.zeros(self.rows.size)
-        self._m2 = np.zeros(self.rows.size)
-        self._delta = np.zeros(self.rows.size)
+        self._sums = np.zeros(2 * m.n_rows)  # [sum of innovations; sum of their squares], every row
 
     @property
     def samples(self) -> int:
         return self._n
 
-    def std(self) -> np.ndarray:
-        return np.sqrt(self._m2 / max(self._n - 1, 1))
+    def mean(self) -> np.ndarray:
+        return self._sums[:self.margin.size][self.rows] / max(self._n, 1)
 
-    def update(self, measured: np.ndarray, predicted: np.ndarray) -> None:
-        """One innovation per slack row (slack-free row values, same offsets), then the margins."""
-        d = self._delta
-        np.subtract(measured[self.rows], predicted[self.rows], out=d)
+    def std(self) -> np.ndarray:
+        n = self._n
+        if n < 2:
+            return np.zeros(self.rows.size)
+        squares = self._sums[self.margin.size:][self.rows]
+        return np.sqrt(np.maximum(squares - n * self.mean() ** 2, 0.0) / (n - 1))
+
+    def accumulate(self, moments: np.ndarray) -> bool:
+        """Add one step's ``[innovation; innovation^2]`` (all rows); True when the margins were refreshed."""
+        np.add(self._sums, moments, out=self._sums)
         self._n += 1
-        step = d - self._mean
-        self._mean += step / self._n
-        self._m2 += step * (d - self._mean)
-        if self._n >= self.min_samples:
-            s = self.std()
-            self.margin[self.rows] = np.maximum(
-                self._mean + self._kappa * (np.sqrt(self._sigma ** 2 + s ** 2) - self._sigma), 0.0)
+        if self._n < self.min_samples or self._n % self.refresh:
+            return False
+        self.margin[self.rows] = np.maximum(
+            self.mean() + self._kappa * (np.sqrt(self._sigma ** 2 + self.std() ** 2) - self._sigma), 0.0)
+        return True
+
+    def update(self, measured: np.ndarray, predicted: np.ndarray) -> bool:
+        """:meth:`accumulate` from raw row values measured and predicted (numpy; for callers outside a map)."""
+        delta = np.asarray(measured, dtype=float) - np.asarray(predicted, dtype=float)
+        return self.accumulate(np.concatenate([delta, delta * delta]))

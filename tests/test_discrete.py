@@ -164,7 +164,7 @@ def test_a_runaway_slack_restarts_the_cascade_instead_of_failing():
     layer.reset(ARM_Q0, dq, ARM_X0, ARM_P0)
     expected = layer.slack.copy()
     layer.slack[:] = 1e6  # what many steps of a plant that does not move leave behind
-    with pytest.warns(RuntimeWarning, match="cascade restarted"):
+    with pytest.warns(RuntimeWarning, match="cascade's slack ran away"):
         u = layer.command(np.zeros(3), ARM_Q0, dq, ARM_X0, None, ARM_P0)
     assert layer.diagnostics["cascade_restarts"] == 1
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 20.0)
