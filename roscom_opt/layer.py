@@ -243,7 +243,8 @@ class SafetyLayer:
                 self._s[:] = out["s_sync"]  # the slack the map used, synchronised where it claimed too much room
             self._reinitialise_basis()
         u = self._u
-        if self._cascade and not (np.isfinite(u).all() and np.abs(self._s).max(initial=0.0) <= SLACK_LIMIT):
+        # A NaN slack compares False too, so a non-finite cascade restarts as well.
+        if self._cascade and not out["slack_size"][0] <= SLACK_LIMIT:
             self._restart_cascade()
         if not np.isfinite(u).all():
             raise StateError(f"safety layer produced a non-finite command {shown(u)} at q={shown(self._q)}")
