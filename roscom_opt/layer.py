@@ -214,7 +214,7 @@ class SafetyLayer:
         self._jac.trigger()
         J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
         self._N_view[...] = null_space_svd(J_z, self.action_dim)
-        if self._discrete and self.level == "acceleration":
+        if self._cascade:
             self._alpha[:] = 0.0
             self._map.trigger()
             self._psi_prev[:] = self._map.out["psi_start"]
@@ -270,7 +270,7 @@ class SafetyLayer:
             self._s[:] = out["s_next"]  # the synchronised slack, integrated: one copy
         else:
             self._s += self.dt * u[self.nq:]
-        if self._discrete and self.level == "acceleration":
+        if self._cascade:
             self._psi_prev[:] = out["psi"]
             if self._qp is not None:
                 # The projection moved the command: the viability it reaches moves with it, to first order.
