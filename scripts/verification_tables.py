@@ -8,6 +8,7 @@ discrete-time null-space map (the default), the paper's Euler map, and QP mode.
     python scripts/verification_tables.py [--task circle|air_hockey] [--steps 100000] [--seeds 0 1 2]
         [--variants discrete euler qp] [--out results/verification]
     python scripts/verification_tables.py --summarise results/verification/air_hockey.json
+    python scripts/verification_tables.py --compare results/verification/circle.json
 """
 from __future__ import annotations
 
@@ -80,6 +81,30 @@ def summary(results) -> str:
     return "\n".join(lines)
 
 
+def comparison(results, seed: int = 0) -> str:
+    """One line per noise law, risk, eta and constraint: the layer variants side by side, for one seed."""
+    cells: dict = {}
+    for res in results:
+        if res["seed"] != seed:
+            continue
+        for r in res["reports"]:
+            cells.setdefault((res["law"], res["risk"], res["eta"], r["name"]), {})[res["variant"]] = r
+    variants = [v for v in VARIANTS if any(v in by for by in cells.values())]
+    lines = ["| noise law | risk | eta | constraint | promised | "
+             + " | ".join(f"{v}: violations (95% upper)" for v in variants)
+             + " | nominal past bound: " + " / ".join(variants) + " (worst) |",
+             "|---|---|---|---|---|" + "---|" * (len(variants) + 1)]
+    for (law, risk, eta, name), by in cells.items():
+        rates = [f"{by[v]['violations']} ({by[v]['upper_95']:.4f}){'' if by[v]['kept'] else ' **no**'}"
+                 for v in variants]
+        nominal = [f"{by[v]['nominal_violations']}"
+                   + (f" ({by[v]['worst_nominal_excess']:.1e})" if by[v]["nominal_violations"] else "")
+                   for v in variants]
+        lines.append(f"| {law} | {risk} | {eta} | {name} | {by[variants[0]]['promised']:.3f} | "
+                     + " | ".join(rates) + " | " + " / ".join(nominal) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100_000)
@@ -91,9 +116,14 @@ def main(argv=None):
     ap.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--summarise", type=Path, default=None, metavar="FILE.json",
                     help="print the pooled summary of a finished table instead of running one")
+    ap.add_argument("--compare", type=Path, default=None, metavar="FILE.json",
+                    help="print the layer variants of a finished table side by side (seed --seeds[0])")
     args = ap.parse_args(argv)
     if args.summarise is not None:
         print(summary(json.loads(args.summarise.read_text())))
+        return
+    if args.compare is not None:
+        print(comparison(json.loads(args.compare.read_text()), args.seeds[0]))
         return
     grid = [(*cell, variant, seed) for variant in args.variants for seed in args.seeds
             for cell in (GRID if args.task == "circle" else AIR_HOCKEY_GRID)]
