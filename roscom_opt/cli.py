@@ -159,7 +159,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--example", default=None, metavar="FUNCTION",
                    help="also write a standalone controller (main.c, Makefile) calling FUNCTION, one of "
                         "velocity_map, acceleration_map, discrete_velocity_map, discrete_acceleration_map, "
-                        "manifold_constraint, manifold_jacobian, constraint_values, constraint_rows, "
+                        "discrete_acceleration_start, manifold_constraint, manifold_jacobian, constraint_values, constraint_rows, "
                         "viability_rows")
     return parser
 

@@ -130,7 +130,10 @@ class SafetyLayer:
         # Only what this layer calls is compiled: the maps of other levels and discretisations would
         # multiply the compile time (tens of seconds on a 7-joint arm) for nothing.
         every = self.manifold.functions
-        fns = {name: every[name] for name in (self._map_name, "manifold_jacobian", self._rows_name, "constraint_rows")}
+        names = [self._map_name, "manifold_jacobian", self._rows_name, "constraint_rows"]
+        if self._cascade:
+            names.append("discrete_acceleration_start")
+        fns = {name: every[name] for name in names}
         if compiled is False:
             return fns
         from .codegen import compile_functions
@@ -168,6 +171,7 @@ class SafetyLayer:
         self._jac = BoundFunction(self._functions["manifold_jacobian"], inputs)
         self._rows = BoundFunction(self._functions[self._rows_name], inputs)
         self._positions = BoundFunction(self._functions["constraint_rows"], inputs)
+        self._start = BoundFunction(self._functions["discrete_acceleration_start"], inputs) if self._cascade else None
         out = self._map.out
         self._u = out["u"]
         self._J_q = out["J_q"].reshape(m.nq, m.n_rows).T
@@ -216,8 +220,8 @@ class SafetyLayer:
         self._N_view[...] = null_space_svd(J_z, self.action_dim)
         if self._cascade:
             self._alpha[:] = 0.0
-            self._map.trigger()
-            self._psi_prev[:] = self._map.out["psi_start"]
+            self._start.trigger()
+            self._psi_prev[:] = self._start.out["psi_start"]
         self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
                                 predicted_excess=0.0, cascade_restarts=0,
                                 start_violation=float(max(0.0, positions[self._slack_rows].max(initial=0.0))))
@@ -317,8 +321,8 @@ class SafetyLayer:
         m = self.manifold
         self._rows.trigger()
         self._s[:] = m.slack_from_rows(self._rows.out["rows"])
-        self._map.trigger()
-        self._psi_prev[:] = self._map.out["psi_start"]
+        self._start.trigger()
+        self._psi_prev[:] = self._start.out["psi_start"]
         self._map.trigger()
         self.diagnostics["cascade_restarts"] += 1
         warnings.warn(f"safety layer: the acceleration cascade's slack ran away (|s| > {SLACK_LIMIT:g}: a plant that "

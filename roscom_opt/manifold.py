@@ -354,9 +354,12 @@ class ConstraintManifold:
         fns["discrete_acceleration_map"] = _function(
             "discrete_acceleration_map", acc_in + [psi_prev, predicted_prev],
             [u] + diag + [s, s + dt * u[nq:], e_next, excess, e_next + r, moments, remembered(u),
-                          remembered(euler) / (1 - K_v * dt), ca.mmax(ca.fabs(s)) if self.n_slack else ca.SX(0.0)],
+                          ca.mmax(ca.fabs(s)) if self.n_slack else ca.SX(0.0)],
             acc_names + ["psi_prev", "predicted_prev"],
-            ["u"] + diag_names + discrete_names + ["psi", "psi_start", "slack_size"])
+            ["u"] + diag_names + discrete_names + ["psi", "slack_size"])
+        # Its own Function, called at a (re)start only: every output of a Function is computed on every call.
+        fns["discrete_acceleration_start"] = _function(
+            "discrete_acceleration_start", acc_in, [remembered(euler) / (1 - K_v * dt)], acc_names, ["psi_start"])
         fns["constraint_rows"] = _function("constraint_rows", [q, x, p, r], [g_rows], ["q", "x", "p", "r"], ["rows"])
         fns["viability_rows"] = _function(
             "viability_rows", [q, x, p, r, dq, dx, K_c], [viability_free],
