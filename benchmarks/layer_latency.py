@@ -156,7 +156,10 @@ def make_layers(m, level, qp_solvers, sysname):
               "layer_interpreted": ro.SafetyLayer(m, DT, compiled=False, **kw)}
     if level == "velocity":
         for solver in qp_solvers:
-            layers[f"layer_qp_{solver}"] = ro.SafetyLayer(m, DT, mode="qp", qp_solver=solver, **kw)
+            # Driven along another layer's trajectory, a tracking margin would take that mismatch for plant
+            # error and move each backend's rows its own way: off, so that the backends solve the same QPs.
+            layers[f"layer_qp_{solver}"] = ro.SafetyLayer(m, DT, mode="qp", qp_solver=solver, tracking_margin=False,
+                                                          **kw)
     refs = {"reference": make_reference(m, level)}
     if sysname == "circle":
         refs["reference_numpy"] = make_reference(m, level, constraints=circle_by_hand(m, 1.0 / K_C))
