@@ -12,9 +12,10 @@ Here the map is made consistent with the exact plant:
 
 - **Sampled targets.** Velocity level, on every row of ``c(q, s)``:
   ``c(z + dt u) = (1 - K_c dt) c(z)``, except that a slack row found outside its bound
-  (a plant error or a binding box put it there) is brought back within the step. Acceleration level, with the ZOH double
-  integrator and ``e`` the slack-free rows: the sampled viability of the step
-  ``psi_k = (e(q_{k+1}) - (1 - K_c dt) e(q_k)) / dt + h(s_k + dt ds / 2)`` follows
+  (a plant error or a binding box put it there) is brought back within the step.
+  Acceleration level, with the ZOH double integrator and ``e`` the slack-free rows:
+  the sampled viability of the step
+  ``psi_k = (e(q_{k+1}) - (1 - K_c dt) e(q_k)) / dt + h(s_k) + dt/2 h'(s_k) ds_k`` follows
   ``psi_k = (1 - K_v dt) psi_{k-1}``, the Euler discretisation of the cascade.
   Both imply the inequalities at every sample, because ``h >= 0``: at the
   velocity level ``g(q+) - b = (1 - K_c dt) c - h(s+)``, at the acceleration
@@ -54,23 +55,22 @@ CHORD_ITERATIONS = 5
 def chord_command(correction: ca.SX, tangent: ca.SX, beta: ca.SX, residual: Callable[[ca.SX], ca.SX],
                   jacobian: Callable[[ca.SX], ca.SX], pinv: DampedPseudoInverse, sensitivity: ca.SX, nq: int,
                   lo: ca.SX, hi: ca.SX, iterations: int = CHORD_ITERATIONS) -> ca.SX:
-    """The command ``w + beta * tangent`` after iterations that drive ``residual`` to zero.
+    """The command ``w + beta * tangent`` after iterations that drive ``residual`` to zero, before its clip.
 
     ``residual(u)`` is the sampled target's residual of the command ``u``, and
     ``sensitivity * jacobian(u)`` its derivative in ``u``. The derivative is
     factorised once, at the Euler command's predicted state (a Newton step; the
     current state's factor converges badly where a slack changes sign within the
     step), and reused by the later iterations (chord steps), with the damping of
-    ``pinv``. The joint part is clipped into ``[lo, hi]`` at the end, which is
-    exact whenever the box left room.
+    ``pinv``. The caller clips the joint part into ``[lo, hi]``, which is exact
+    whenever the box left room.
     """
     w = correction
     step = pinv.at(jacobian(w + beta * tangent))
     for _ in range(iterations):
         w = w - step.apply(residual(w + beta * tangent)) / sensitivity
         beta = ca.fmin(beta, box_share_sym(w[:nq], tangent[:nq], lo, hi))
-    u = w + beta * tangent
-    return ca.vertcat(ca.fmin(ca.fmax(u[:nq], lo), hi), u[nq:])
+    return w + beta * tangent
 
 
 def synchronised_slack(s: ca.SX, slack_free: ca.SX, slack) -> ca.SX:

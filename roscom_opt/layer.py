@@ -175,7 +175,6 @@ class SafetyLayer:
         out = self._map.out
         self._u = out["u"]
         self._J_q = out["J_q"].reshape(m.nq, m.n_rows).T
-        self._slack_rows = np.array([i for i, row in enumerate(m.rows) if row.has_slack], dtype=int)
 
     @property
     def outputs(self) -> dict[str, np.ndarray]:
@@ -206,25 +205,21 @@ class SafetyLayer:
         self._has_prediction = False
         self._positions.trigger()
         positions = self._positions.out["rows"]
-        outside = {m.rows[i].label: float(positions[i]) for i in self._slack_rows if positions[i] > START_TOLERANCE}
+        outside = {m.rows[i].label: float(positions[i]) for i in m.slack_rows if positions[i] > START_TOLERANCE}
         if outside:
             listed = ", ".join(f"{label} by {excess:.3g}" for label, excess in outside.items())
             message = f"the start is outside the tightened set: {listed}"
             if strict:
                 raise StartOutsideError(message, outside)
             warnings.warn(message + "; error correction brings it back at rate K_c", StartOutsideWarning, stacklevel=2)
-        self._rows.trigger()
-        self._s[:] = m.slack_from_rows(self._rows.out["rows"])
+        self._alpha[:] = 0.0
+        self._start_from_state()
         self._jac.trigger()
         J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
         self._N_view[...] = null_space_svd(J_z, self.action_dim)
-        if self._cascade:
-            self._alpha[:] = 0.0
-            self._start.trigger()
-            self._psi_prev[:] = self._start.out["psi_start"]
         self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
                                 predicted_excess=0.0, cascade_restarts=0,
-                                start_violation=float(max(0.0, positions[self._slack_rows].max(initial=0.0))))
+                                start_violation=float(max(0.0, positions[m.slack_rows].max(initial=0.0))))
         self._ready = True
 
     # ----- per step ---------------------------------------------------------
@@ -263,12 +258,14 @@ class SafetyLayer:
             d["predicted_excess"] = out["predicted_excess"][0]
         if self._qp is not None:
             command = self._project(command)
+        # The projection moved the command; the rows it reaches move with it, to first order.
+        moved = self._J_q @ (command - u[:self.nq]) if self._qp is not None else None
         if self._tracking is not None:
             if self._has_prediction and self._tracking.accumulate(out["innovation_moments"]):
                 d["tracking_margin"] = float(self._tracking.margin.max(initial=0.0))
             self._predicted[:] = out["predicted"]
-            if self._qp is not None:
-                self._shift_prediction(command, u[:self.nq])
+            if moved is not None:
+                self._predicted += (self.dt if self.level == "velocity" else 0.5 * self.dt ** 2) * moved
             self._has_prediction = True
         if self._discrete:
             self._s[:] = out["s_next"]  # the synchronised slack, integrated: one copy
@@ -276,9 +273,8 @@ class SafetyLayer:
             self._s += self.dt * u[self.nq:]
         if self._cascade:
             self._psi_prev[:] = out["psi"]
-            if self._qp is not None:
-                # The projection moved the command: the viability it reaches moves with it, to first order.
-                self._psi_prev += 0.5 * self.dt * (self._J_q @ (command - u[:self.nq]))
+            if moved is not None:
+                self._psi_prev += 0.5 * self.dt * moved
         return command
 
     def _update_offsets(self) -> None:
@@ -286,11 +282,6 @@ class SafetyLayer:
             self._r[:] = self.manifold.offsets
         else:
             np.subtract(self.manifold.offsets, self._tracking.margin, out=self._r)
-
-    def _shift_prediction(self, command: np.ndarray, map_command: np.ndarray) -> None:
-        """The map predicted its own command; the projection moved it, and the rows with it (to first order)."""
-        reach = self.dt if self.level == "velocity" else 0.5 * self.dt ** 2
-        self._predicted += reach * (self._J_q @ (command - map_command))
 
     @property
     def tracking(self) -> TrackingMargin | None:
@@ -318,17 +309,21 @@ class SafetyLayer:
         as commanded; where it did not for many steps the slack can run away. Recovery is what a reset
         does, at this state: slack from the viability rows, memory from the Euler step.
         """
-        m = self.manifold
-        self._rows.trigger()
-        self._s[:] = m.slack_from_rows(self._rows.out["rows"])
-        self._start.trigger()
-        self._psi_prev[:] = self._start.out["psi_start"]
+        self._start_from_state()
         self._map.trigger()
         self.diagnostics["cascade_restarts"] += 1
         warnings.warn(f"safety layer: the acceleration cascade's slack ran away (|s| > {SLACK_LIMIT:g}: a plant that "
                       f"did not follow the commands, or a QP projection far from them); restarted at "
                       f"q={shown(self._q)} (diagnostics['cascade_restarts'] = {self.diagnostics['cascade_restarts']})",
                       RuntimeWarning, stacklevel=3)
+
+    def _start_from_state(self) -> None:
+        """Slack from the state's rows and, for the acceleration cascade, its memory from the Euler step."""
+        self._rows.trigger()
+        self._s[:] = self.manifold.slack_from_rows(self._rows.out["rows"])
+        if self._cascade:
+            self._start.trigger()
+            self._psi_prev[:] = self._start.out["psi_start"]
 
     def _reinitialise_basis(self) -> None:
         """Consecutive null spaces were too far apart for the polar iteration: restart it from an SVD."""

@@ -98,6 +98,7 @@ class ConstraintManifold:
         self.n_rows = len(self.rows)
         self.n_equality = sum(not r.has_slack for r in self.rows)
         self.n_slack = self.n_rows - self.n_equality
+        self.slack_rows = np.array([i for i, row in enumerate(self.rows) if row.has_slack], dtype=int)
         self.nq, self.nx, self.np = cset.q.numel(), cset.x.numel(), cset.p.numel()
         self.nz = self.nq + self.n_slack
         self.tangent_dim = self.nz - self.n_rows
@@ -185,7 +186,7 @@ class ConstraintManifold:
         index = {name: i for i, name in enumerate(cs.names)}
         # The slack-free rows e (``g - b`` or ``f - target``); c adds h(s) on the slack rows.
         g_rows = ca.vertcat(*[row.sign * exprs[index[row.constraint]] for row in self.rows]) - r
-        slack_rows = [i for i, row in enumerate(self.rows) if row.has_slack]
+        slack_rows = self.slack_rows.tolist()
         slack_mask = [row.has_slack for row in self.rows]
 
         def h_rows(slack):
@@ -258,7 +259,8 @@ class ConstraintManifold:
             def jacobian(u, slack=slack):
                 return jac_fn(q + dt * u[:nq], slack + dt * u[nq:], x + dt * dx, p, r)[0]
 
-            u = chord_command(correction, tangent, beta, residual, jacobian, pinv, dt, nq, -v_max, v_max)
+            u = _clipped(chord_command(correction, tangent, beta, residual, jacobian, pinv, dt, nq, -v_max, v_max),
+                         nq, -v_max, v_max)
             e_next, _ = predicted(u)
             excess = row_excess(e_next, ca.SX.zeros(self.n_rows), residual(u), slack_mask)
             fns["discrete_velocity_map"] = _function(
@@ -343,8 +345,8 @@ class ConstraintManifold:
             kept = ca.vertcat(*[1.0 - flag for flag in landing(u[nq:])])
             return ca.horzcat(J_next[:, :nq], J_next[:, nq:] @ ca.diag(kept))
 
-        u = chord_command(correction, tangent, beta, viability_residual, viability_jacobian, pinv, 0.5 * dt, nq,
-                          lo, hi)
+        u = _clipped(chord_command(correction, tangent, beta, viability_residual, viability_jacobian, pinv, 0.5 * dt,
+                                   nq, lo, hi), nq, lo, hi)
         u = ca.vertcat(u[:nq], slack_rates(u[nq:]))
         e_next = sampled_viability(u)[2]
         excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * g_rows), dt * viability_residual(u), slack_mask)
@@ -370,7 +372,7 @@ class ConstraintManifold:
     def slack_from_rows(self, rows: np.ndarray) -> np.ndarray:
         """Slack values that zero the slack rows, given their slack-free values (``g - b`` or ``psi``)."""
         values = np.asarray(rows, dtype=float).ravel()
-        return self.slack.inverse(-values[[i for i, row in enumerate(self.rows) if row.has_slack]])
+        return self.slack.inverse(-values[self.slack_rows])
 
     def slack_for(self, q, x=None, p=None) -> np.ndarray:
         """Velocity-level slack that puts ``(q, s)`` on the manifold where ``q`` keeps the inequalities."""

@@ -41,7 +41,7 @@ class TrackingMargin:
             raise InvalidParameterError(f"tracking refresh must be >= 1, got {refresh!r}")
         self.min_samples, self.refresh = int(min_samples), int(refresh)
         m = manifold
-        self.rows = np.array([i for i, row in enumerate(m.rows) if row.has_slack], dtype=int)
+        self.rows = m.slack_rows
         measure = "var" if m.risk == "exact" else m.risk
         kappas, sigmas = [], []
         for i in self.rows:

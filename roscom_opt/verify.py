@@ -71,7 +71,7 @@ def boundary_policy(env: SafeActionWrapper, rng: np.random.Generator, exploratio
     """
     layer = env.layer
     m = layer.manifold
-    slack_rows = np.array([i for i, row in enumerate(m.rows) if row.has_slack])
+    slack_rows = m.slack_rows
 
     def act(_obs):
         out = layer.outputs
