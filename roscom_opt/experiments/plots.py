@@ -7,7 +7,7 @@ evaluation cost (solid) and the training episodes' cost (dashed).
 
 Sweeps (:func:`plot_sweep`, ``roscom plot SWEEP_DIR``): one figure per comparison of the
 sweep config (:func:`plot_comparison`: mean over seeds with a 95% Student-t band,
-:func:`t_interval`), the final-metrics table (:func:`final_table`), and the safety-bound
+:func:`~.statistics.t_interval`), the final-metrics table (:func:`final_table`), and the safety-bound
 figures of the paper: bounds against eta, mean and std for VaR/CVaR/Cantelli
 (:func:`plot_bounds`, Figs. 2-5) and the circle with its VaR and CVaR bands
 (:func:`plot_circle_bands`, Fig. 6), from :mod:`roscom_opt.risk`.
@@ -23,6 +23,7 @@ import numpy as np
 
 from .checkpoints import run_state
 from .metrics import read_metrics
+from .statistics import t_interval, welch_p  # noqa: F401  (re-exported: plots.t_interval was their first home)
 from .sweep_record import read_sweep
 
 
@@ -139,25 +140,6 @@ def plot_runs(run_dirs: Sequence[str | Path], out: str | Path, x: str = "epoch",
 #: Colours of the algorithms in the sweep figures, so that one algorithm keeps its colour across figures.
 ALGO_COLORS = {"roscom-ppo": "tab:red", "atacom-ppo": "tab:blue", "cpo": "tab:green", "pcpo": "tab:purple",
                "ppo": "tab:gray", "ppo-lag": "tab:brown", "cpo-d5": "tab:olive", "pcpo-d5": "tab:pink"}
-
-
-def t_interval(values, confidence: float = 0.95, axis: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(mean, half_width, n)`` of a Student-t confidence interval over ``axis``, ignoring NaNs.
-
-    ``half_width = t_{(1+confidence)/2, n-1} * s / sqrt(n)`` with ``s`` the sample standard deviation
-    (ddof 1); NaN where fewer than two finite values are left.
-    """
-    from scipy import stats
-
-    a = np.asarray(values, dtype=float)
-    n = np.sum(np.isfinite(a), axis=axis)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean = np.nanmean(a, axis=axis)
-        sd = np.nanstd(a, axis=axis, ddof=1)
-        t = stats.t.ppf(0.5 + confidence / 2.0, np.maximum(n - 1, 1))
-        half = np.where(n >= 2, t * sd / np.sqrt(np.maximum(n, 1)), np.nan)
-    return mean, half, n
 
 
 def _color(label: str, k: int) -> str:
@@ -355,21 +337,6 @@ def _pm(cell: dict, digits: int = 4) -> str:
     if not np.isfinite(mean):
         return "-"
     return f"{mean:.{digits}g} ± {ci:.2g}" if np.isfinite(ci) else f"{mean:.{digits}g}"
-
-
-def welch_p(a: Sequence[float], b: Sequence[float]) -> float:
-    """Two-sided p-value of Welch's t-test that ``a`` and ``b`` have the same mean (NaN if either has
-    fewer than two finite values)."""
-    from scipy import stats
-
-    a = np.asarray(a, float)
-    b = np.asarray(b, float)
-    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
-    if len(a) < 2 or len(b) < 2:
-        return float("nan")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
 
 
 def _p(value: float) -> str:
