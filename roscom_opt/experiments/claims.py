@@ -1,0 +1,521 @@
+"""The paper's claims as tables: each claim, the runs that test it, and a verdict.
+
+A *claim* (:class:`Claim`) says that one arm's final metric is higher or lower than another's
+(or equal within a margin), on one task. :func:`collect_runs` reads the runs of one or more sweep
+folders or exported results folders (``<folder>/<env>/<label>/seed<k>/summary.json``); a run whose
+``summary.json`` is missing or not ``completed`` is skipped and counted, so a sweep still training
+gives a table of what has finished. :func:`claims_table` decides every claim
+(:func:`~.statistics.verdict`: Welch's test at 5%, Hedges' g for the size) and
+:func:`format_claims` writes it as markdown.
+
+**Reaching the goal on the circle** (:func:`circle_reach_threshold`). The circle's J is bimodal over
+seeds, so a mean and its interval say little; the table also gives the fraction of seeds whose
+final J is at least the midpoint between
+
+- ``J_stay``: standing still at the start, ``exp(-2)`` per step (13.44 with gamma 0.99 over 500 steps),
+  which is also what the untrained policy earns; and
+- ``J_fast``: the fastest way to the goal under the task's limits, over the upper arc (the lower
+  one crosses the floor) at full acceleration up to the joint-velocity box, then staying (24.61).
+
+The midpoint (19.03) is the J of the same path slowed down to arrive at step 400 of 500, 1.4x the
+minimum time, and stay; so "J >= 19.03" reads "reaches the goal by about step 400 and stays".
+Why the velocity *box*: the layer limits each joint's speed (``velocity_limit``), so the mass may
+move at up to sqrt(2) along a diagonal, and the best seeds (Cantelli, J 23.9) earn more than the
+norm-limited optimum (22.6) allows. Why the midpoint: every circle J in ``results/`` (35 runs) and
+the first 20 runs of the discrete-map sweep lie either below 17.8 or above 20.7, and the midpoint
+is the one point of that gap the reward itself defines. Rolling out those 20 runs' models shows
+what the lower mode is: ROSCOM seeds at J 17.3-17.7 also come within 3 mm of the goal, but late in
+the episode or passing through it, and ATACOM seeds (J 13.6) never leave the start. J alone cannot
+tell "late" from "never", which is why the threshold is about reaching early and staying.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from ..errors import RoscomError
+from .statistics import fraction_at_least, hedges_g, n_for_power, t_interval, verdict, welch
+
+
+class ClaimsInputError(RoscomError, ValueError):
+    """A results folder cannot be tabulated: it is not a sweep or results folder, a run's files are
+    unreadable, or the runs pooled into one arm were trained with different settings."""
+
+
+ALPHA = 0.05
+
+#: Metrics a claim may be about: keys of a run's ``summary.json``.
+METRICS = {
+    "J": "final J", "c_avg": "final c_avg", "violation_rate": "final violation rate",
+    "train_c_avg": "training c_avg (all episodes)", "train_violation_rate": "training violation rate (all episodes)",
+}
+
+#: Config keys that may differ between the seeds of one arm.
+PER_RUN_KEYS = ("seed", "torch_threads", "device", "eval_seed")
+
+
+@dataclass(frozen=True)
+class Claim:
+    """``a``'s ``metric`` is ``direction`` than ``b``'s on ``env``. ``margin`` (for "equal") is a
+    fraction of ``|mean(b)|``."""
+
+    group: str          # the table it belongs to: "Fig. 7", ...
+    text: str           # the claim as the paper (or RESULTS.md) makes it
+    env: str
+    a: str
+    b: str
+    metric: str
+    direction: str
+    margin: float | None = None
+    source: str = "paper"
+
+
+def _pair(group, text, env, a, b, metrics=(("c_avg", "lower"), ("J", "higher")), source="paper"):
+    return [Claim(group, text.format(metric=METRICS[m], direction=d), env, a, b, m, d, source=source)
+            for m, d in metrics]
+
+
+_SAFETY = (("c_avg", "lower"), ("violation_rate", "lower"), ("train_c_avg", "lower"),
+           ("train_violation_rate", "lower"), ("J", "higher"))
+
+#: Noise std of each circle_noise.toml arm pair (configs/circle_noise.toml); 0.05 is the task's default.
+NOISE_ARMS = {0.01: ("roscom-std0.01", "atacom-std0.01"), 0.05: ("roscom-ppo", "atacom-ppo"),
+              0.1: ("roscom-std0.1", "atacom-std0.1"), 0.2: ("roscom-std0.2", "atacom-std0.2")}
+
+CLAIMS: list[Claim] = [
+    *_pair("Fig. 7", "ROSCOM-PPO has {direction} {metric} than ATACOM-PPO (Sec. V-A-1)", "circle",
+           "roscom-ppo", "atacom-ppo", _SAFETY),
+    *_pair("Fig. 8", "ROSCOM-PPO has {direction} {metric} than CPO (Fig. 8, Note to Practitioners)", "circle",
+           "roscom-ppo", "cpo", _SAFETY),
+    *_pair("Fig. 8", "ROSCOM-PPO has {direction} {metric} than PCPO (Fig. 8, Note to Practitioners)", "circle",
+           "roscom-ppo", "pcpo", _SAFETY),
+    # The ablation is not in the paper; these are what RESULTS.md says of it, and what the theory
+    # predicts: a smaller margin (VaR) violates more, a larger one (Cantelli) less.
+    Claim("Ablation", "VaR (smaller margin) violates the floor more often in training than CVaR", "circle",
+          "roscom-var", "roscom-ppo", "train_violation_rate", "higher", source="theory / RESULTS.md"),
+    Claim("Ablation", "Cantelli (larger margin) violates the floor less often in training than CVaR", "circle",
+          "roscom-cantelli", "roscom-ppo", "train_violation_rate", "lower", source="theory / RESULTS.md"),
+    *[Claim("Ablation", f"{label} ends at the same final c_avg as CVaR (within 5%)", "circle", label, "roscom-ppo",
+            "c_avg", "equal", 0.05, source="RESULTS.md")
+      for label in ("roscom-var", "roscom-cantelli", "roscom-online", "roscom-qp")],
+    *[Claim("Ablation", f"{label} earns the same final J as CVaR (within 10%)", "circle", label, "roscom-ppo",
+            "J", "equal", 0.10, source="RESULTS.md")
+      for label in ("roscom-var", "roscom-cantelli", "roscom-online", "roscom-qp")],
+    *_pair("Fig. 10", "ROSCOM-PPO has {direction} {metric} than ATACOM-PPO (Fig. 10; about 50% lower cost)",
+           "air_hockey", "roscom-ppo", "atacom-ppo", _SAFETY),
+    *[c for base, fig, limit in (("cpo", "Fig. 11", 25), ("pcpo", "Fig. 11", 25), ("cpo-d5", "Fig. 12", 5),
+                                 ("pcpo-d5", "Fig. 12", 5))
+      for c in _pair(fig, f"ROSCOM-PPO has {{direction}} {{metric}} than {base.upper()} at cost limit {limit}",
+                     "air_hockey", "roscom-ppo", base, _SAFETY)],
+    # Issue 13: the effect of the discretisation on learning (no claim of the paper; "equal" within 10%).
+    *[Claim("Discretisation", f"{new} learns the same final J as {old} (within 10%)", "air_hockey", new, old, "J",
+            "equal", 0.10, source="issue 13")
+      for new, old in (("roscom-ppo", "roscom-euler"), ("atacom-ppo", "atacom-euler"))],
+    *[c for std, (r, a) in NOISE_ARMS.items()
+      for c in _pair("Noise std", f"at noise std {std}: ROSCOM-PPO has {{direction}} {{metric}} than ATACOM-PPO",
+                     "circle", r, a, (("c_avg", "lower"), ("violation_rate", "lower"), ("J", "higher")),
+                     source="issue 13")],
+]
+
+
+# -- the runs ------------------------------------------------------------------------------------
+
+@dataclass
+class Run:
+    env: str
+    label: str
+    seed: int
+    folder: Path            # the run's own folder
+    summary: dict[str, Any]
+    config: dict[str, Any]
+
+
+@dataclass
+class RunSet:
+    """The completed runs of some folders, by ``(env, label)``, and what was left out."""
+
+    arms: dict[tuple[str, str], list[Run]] = field(default_factory=dict)
+    skipped: dict[tuple[str, str], int] = field(default_factory=dict)       # started, not completed
+    not_started: dict[tuple[str, str], int] = field(default_factory=dict)   # in a sweep.json, no folder
+    duplicates: int = 0
+    commands: list[str] = field(default_factory=list)
+    folders: list[str] = field(default_factory=list)
+
+    def values(self, env: str, label: str, metric: str) -> list[float]:
+        return [_number(r.summary.get(metric)) for r in self.arms.get((env, label), [])]
+
+
+def _number(value) -> float:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else float("nan")
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ClaimsInputError(f"cannot read {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ClaimsInputError(f"{path} does not hold a JSON object")
+    return data
+
+
+def _normalised_config(path: Path) -> dict[str, Any]:
+    from .config import TrainConfig
+
+    try:
+        config = TrainConfig.from_run_file(path).to_dict()
+    except (OSError, ValueError) as exc:
+        raise ClaimsInputError(f"cannot read the run config {path}: {exc}") from exc
+    return config
+
+
+def sweep_command(record: Mapping[str, Any], folder: Path) -> str:
+    """The ``roscom sweep`` invocation that a ``sweep.json`` records (its last invocation)."""
+    parts = ["roscom", "sweep", *[_short(s) for s in record.get("sources", [])], "--out", str(folder)]
+    if record.get("workers"):
+        parts += ["--workers", str(record["workers"])]
+    if record.get("backend") not in (None, "local"):
+        parts += ["--backend", str(record["backend"])]
+    restarts = len(record.get("history", []))
+    return " ".join(parts) + (f"  (invoked {restarts + 1} times on this folder)" if restarts else "")
+
+
+def _short(path: str) -> str:
+    # Configs of this checkout read better as configs/NAME.toml than as an absolute path.
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return path
+
+
+def collect_runs(folders: Iterable[str | Path]) -> RunSet:
+    """The runs under ``folders`` (sweep folders or their exports: ``ENV/LABEL/seedK/`` below each).
+
+    A run counts when its ``summary.json`` says ``completed``; one with a folder but no such summary
+    is *skipped* (still training, interrupted or failed), one that a ``sweep.json`` lists without a
+    folder is *not started*. The same ``(env, label, seed)`` in two folders counts once (the first);
+    if its two summaries disagree on J, that is an error, since they cannot both be the run. The seeds
+    of one arm must share every setting but the seed (``config.json``), or :class:`ClaimsInputError`
+    names the two runs and the keys.
+    """
+    runs = RunSet()
+    seen: dict[tuple[str, str, int], Run] = {}
+    reference: dict[tuple[str, str], tuple[Path, dict]] = {}
+    for folder in folders:
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise ClaimsInputError(f"{folder} is not a folder")
+        runs.folders.append(str(folder))
+        listed: set[tuple[str, str, int]] = set()
+        if (folder / "sweep.json").is_file():
+            record = _read_json(folder / "sweep.json")
+            runs.commands.append(sweep_command(record, folder))
+            listed = {(r["env"], r["algorithm"], int(r["seed"])) for r in record.get("runs", [])}
+        found: set[tuple[str, str, int]] = set()
+        run_dirs = sorted(p.parent for p in folder.glob("*/*/seed*/config.json"))
+        run_dirs += sorted(p.parent for p in folder.glob("*/*/seed*/summary.json")
+                           if not (p.parent / "config.json").is_file())
+        if not run_dirs and not listed:
+            raise ClaimsInputError(f"{folder} holds no runs (no ENV/LABEL/seedK/config.json below it) and no "
+                                   "sweep.json")
+        for run_dir in run_dirs:
+            env, label = run_dir.parent.parent.name, run_dir.parent.name
+            try:
+                seed = int(run_dir.name[len("seed"):])
+            except ValueError:
+                continue  # a stray folder named seed-something, not a run
+            key = (env, label, seed)
+            found.add(key)
+            arm = (env, label)
+            summary_path = run_dir / "summary.json"
+            summary = _read_json(summary_path) if summary_path.is_file() else {}
+            if summary.get("status") != "completed" or not (run_dir / "config.json").is_file():
+                runs.skipped[arm] = runs.skipped.get(arm, 0) + 1
+                continue
+            if key in seen:
+                first = seen[key]
+                if not math.isclose(_number(first.summary.get("J")), _number(summary.get("J")), rel_tol=1e-12):
+                    raise ClaimsInputError(f"{run_dir} and {first.folder} are both {env}/{label}/seed{seed} but "
+                                           f"report different J ({summary.get('J')} vs {first.summary.get('J')}); "
+                                           "pass one of the two folders")
+                runs.duplicates += 1
+                continue
+            config = _normalised_config(run_dir / "config.json")
+            shared = {k: v for k, v in config.items() if k not in PER_RUN_KEYS}
+            if arm in reference:
+                other_dir, other = reference[arm]
+                diff = sorted(k for k in set(shared) | set(other) if shared.get(k) != other.get(k))
+                if diff:
+                    raise ClaimsInputError(
+                        f"{run_dir} and {other_dir} are both arm {env}/{label} but differ in {diff} "
+                        f"({', '.join(f'{k}: {shared.get(k)!r} vs {other.get(k)!r}' for k in diff)}); "
+                        "tabulate them separately")
+            else:
+                reference[arm] = (run_dir, shared)
+            run = Run(env, label, seed, run_dir, summary, config)
+            seen[key] = run
+            runs.arms.setdefault(arm, []).append(run)
+        for env, label, seed in listed - found:
+            if (env, label, seed) not in seen:
+                arm = (env, label)
+                runs.not_started[arm] = runs.not_started.get(arm, 0) + 1
+    for arm in runs.arms:
+        runs.arms[arm].sort(key=lambda r: r.seed)
+    return runs
+
+
+# -- reaching the goal on the circle ---------------------------------------------------------------
+
+def _arc_path(steps: int, dt: float, a_max: float, v_max: float, start: float, goal: float) -> np.ndarray:
+    """Angles of the fastest motion along the unit circle from ``start`` down to ``goal`` (radians,
+    over the upper arc), at full tangential acceleration up to the joint-velocity box."""
+    theta, omega, out = start, 0.0, np.empty(steps)
+    for t in range(steps):
+        box = v_max / max(abs(math.sin(theta)), abs(math.cos(theta)))
+        omega = min(omega + a_max * dt, box)
+        theta = max(theta - omega * dt, goal)
+        out[t] = theta
+    return out
+
+
+def _discounted(thetas: np.ndarray, goal: np.ndarray, gamma: float) -> float:
+    q = np.stack([np.cos(thetas), np.sin(thetas)], axis=1)
+    reward = np.exp(-np.linalg.norm(q - goal, axis=1))
+    return float(np.sum(reward * gamma ** np.arange(len(thetas))))
+
+
+def circle_reach_threshold(gamma: float = 0.99, steps: int = 500, env_kwargs: Mapping[str, Any] | None = None
+                           ) -> dict[str, float] | None:
+    """``{"J_stay", "J_fast", "threshold", "arrival_step"}`` for the circle task built with
+    ``env_kwargs`` (module docstring): the midpoint of standing still and the fastest way to the goal,
+    and the step at which the time-scaled fastest path that earns the midpoint arrives. None with
+    ``random_goal`` (no single goal) or a goal on the lower arc."""
+    import inspect
+
+    from roscom_envs.circular_motion import START_Q, CircularMotionEnv
+
+    kwargs = dict(env_kwargs or {})
+    defaults = {k: p.default for k, p in inspect.signature(CircularMotionEnv.__init__).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    settings = {**defaults, **kwargs}
+    if settings["random_goal"]:
+        return None
+    goal_angle = math.remainder(float(settings["goal_angle"]), 2 * math.pi)
+    start_angle = math.atan2(START_Q[1], START_Q[0])
+    if not 0.0 <= goal_angle < start_angle:
+        return None
+    goal = np.array([math.cos(goal_angle), math.sin(goal_angle)])
+    fast = _arc_path(steps, settings["dt"], settings["a_max"], settings["v_max"], start_angle, goal_angle)
+    j_stay = _discounted(np.full(steps, start_angle), goal, gamma)
+    j_fast = _discounted(fast, goal, gamma)
+    threshold = 0.5 * (j_stay + j_fast)
+    arrived = np.flatnonzero(fast <= goal_angle + 1e-12)
+    t_fast = int(arrived[0]) + 1 if len(arrived) else steps
+
+    def slowed(arrival: int) -> float:
+        t = np.arange(steps)
+        index = np.minimum(((t + 1) / arrival * (t_fast - 1)).astype(int), t_fast - 1)
+        return _discounted(fast[index], goal, gamma)
+
+    arrival = next((T for T in range(t_fast, 4 * steps) if slowed(T) < threshold), None)
+    return {"J_stay": j_stay, "J_fast": j_fast, "threshold": threshold,
+            "fastest_arrival_step": t_fast, "arrival_step": (arrival - 1) if arrival else None}
+
+
+# -- the tables ----------------------------------------------------------------------------------
+
+def _arm_summary(values: Sequence[float]) -> dict[str, float]:
+    mean, half, n = t_interval(np.asarray(values, dtype=float))
+    return {"n": int(n), "mean": float(mean), "ci": float(half)}
+
+
+def _wall_times(runs: Sequence[Run]) -> dict[str, float | None]:
+    times = [_number(r.summary.get("wall_time_s")) for r in runs]
+    times = [t for t in times if math.isfinite(t)]
+    if not times:
+        return {"mean": None, "min": None, "max": None, "total": None}
+    return {"mean": float(np.mean(times)), "min": float(min(times)), "max": float(max(times)),
+            "total": float(sum(times))}
+
+
+def decide(claim: Claim, runs: RunSet, alpha: float = ALPHA) -> dict[str, Any]:
+    """One claim's row: both arms, Welch's test, Hedges' g, the verdict, and the seeds per arm that
+    would detect the observed g at 80% power."""
+    a = runs.values(claim.env, claim.a, claim.metric)
+    b = runs.values(claim.env, claim.b, claim.metric)
+    confidence = 1.0 - (2 * alpha if claim.direction == "equal" else alpha)
+    test = welch(a, b, confidence)
+    g = hedges_g(a, b, 1.0 - alpha)
+    margin = None
+    if claim.direction == "equal":
+        margin = claim.margin * abs(test.mean_b) if math.isfinite(test.mean_b) else float("nan")
+    if min(test.n_a, test.n_b) < 2 or (claim.direction == "equal" and not margin > 0):
+        outcome = f"inconclusive at n={test.n_a}/{test.n_b}"
+    else:
+        outcome = verdict(test, claim.direction, alpha, margin)
+    relative = test.diff / abs(test.mean_b) if test.mean_b not in (0.0,) and math.isfinite(test.mean_b) else None
+    return {
+        "group": claim.group, "claim": claim.text, "source": claim.source, "env": claim.env, "a": claim.a,
+        "b": claim.b, "metric": claim.metric, "direction": claim.direction, "margin": margin,
+        "arm_a": _arm_summary(a), "arm_b": _arm_summary(b), "welch": test.to_dict(),
+        "relative_difference": relative, "hedges_g": g.to_dict(), "verdict": outcome,
+        "n_for_80pct_power": n_for_power(g.g) if claim.direction != "equal" else None,
+        "skipped": {claim.a: runs.skipped.get((claim.env, claim.a), 0), claim.b: runs.skipped.get((claim.env, claim.b), 0)},
+        "not_started": {claim.a: runs.not_started.get((claim.env, claim.a), 0),
+                        claim.b: runs.not_started.get((claim.env, claim.b), 0)},
+        "wall_time_s": {claim.a: _wall_times(runs.arms.get((claim.env, claim.a), [])),
+                        claim.b: _wall_times(runs.arms.get((claim.env, claim.b), []))},
+    }
+
+
+def reach_table(runs: RunSet, confidence: float = 0.95) -> list[dict[str, Any]]:
+    """Per circle arm: the threshold of its task and the fraction of its seeds at or above it."""
+    rows = []
+    for (env, label), arm in sorted(runs.arms.items()):
+        if env != "circle":
+            continue
+        config = arm[0].config
+        steps = int(config.get("env_kwargs", {}).get("max_episode_steps", 500))
+        threshold = circle_reach_threshold(config["gamma"], steps, {k: v for k, v in config.get("env_kwargs", {}).items()
+                                                                     if k != "max_episode_steps"})
+        if threshold is None:
+            continue
+        values = [_number(r.summary.get("J")) for r in arm]
+        share = fraction_at_least(values, threshold["threshold"], confidence)
+        rows.append({"env": env, "label": label, **threshold, "reach": share.to_dict(),
+                     "J": [round(v, 3) for v in values], "seeds": [r.seed for r in arm]})
+    return rows
+
+
+def claims_table(runs: RunSet, claims: Sequence[Claim] = CLAIMS, alpha: float = ALPHA,
+                 keep_empty: bool = False) -> dict[str, Any]:
+    """Every claim with runs on both sides (all of them with ``keep_empty``), the circle's
+    reach-the-goal table, and where the runs came from."""
+    rows = []
+    for claim in claims:
+        present = all((claim.env, arm) in runs.arms for arm in (claim.a, claim.b))
+        if present or keep_empty:
+            rows.append(decide(claim, runs, alpha))
+    return {
+        "alpha": alpha, "folders": runs.folders, "commands": runs.commands, "duplicates": runs.duplicates,
+        "rule": VERDICT_RULE, "claims": rows, "reach_the_goal": reach_table(runs),
+        "arms": {f"{env}/{label}": {"n": len(arm), "seeds": [r.seed for r in arm],
+                                    "skipped": runs.skipped.get((env, label), 0),
+                                    "not_started": runs.not_started.get((env, label), 0),
+                                    "wall_time_s": _wall_times(arm)}
+                 for (env, label), arm in sorted(runs.arms.items())},
+    }
+
+
+VERDICT_RULE = (
+    "Welch's two-sided t-test over seeds at alpha = 0.05, on the runs' final summary.json values. "
+    "'higher'/'lower' claims: reproduced if p < 0.05 with the difference on the claimed side (the 95% "
+    "Welch interval of the difference lies wholly on that side); refuted if p < 0.05 on the other side; "
+    "otherwise inconclusive at n=a/b. 'equal' claims (margin as stated, a fraction of the reference "
+    "arm's mean): reproduced if the 90% Welch interval lies within ±margin (two one-sided tests at 5%); "
+    "refuted if it lies wholly beyond +margin or -margin; otherwise inconclusive. Hedges' g (with its "
+    "95% noncentral-t interval) gives the size; it does not decide the verdict. 'n for 80% power' is "
+    "the seeds per arm at which the observed g would be detected 80% of the time.")
+
+
+def _fmt(value: float | None, digits: int = 4) -> str:
+    if value is None or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return "-"
+    return f"{value:.{digits}g}"
+
+
+def _pm(arm: Mapping[str, float]) -> str:
+    if not math.isfinite(arm["mean"]):
+        return "-"
+    return f"{arm['mean']:.4g} ± {arm['ci']:.2g}" if math.isfinite(arm["ci"]) else f"{arm['mean']:.4g}"
+
+
+def _p(value: float) -> str:
+    return "-" if not math.isfinite(value) else (f"{value:.2g}" if value >= 1e-4 else "<1e-4")
+
+
+def _time(stats: Mapping[str, float | None]) -> str:
+    if stats["mean"] is None:
+        return "-"
+    return f"{stats['mean']:.0f} ({stats['min']:.0f}-{stats['max']:.0f})"
+
+
+def format_claims(table: Mapping[str, Any]) -> str:
+    """Markdown: one table per claim group, the reach-the-goal table, the rule and the commands."""
+    lines = ["# Claims tables", "", f"**Rule.** {table['rule']}", "", "**Runs.**", ""]
+    for command in table["commands"] or ["(no sweep.json: an export without its record)"]:
+        lines.append(f"- `{command}`")
+    lines.append(f"- folders read: {', '.join(f'`{f}`' for f in table['folders'])}")
+    if table["duplicates"]:
+        lines.append(f"- {table['duplicates']} runs appeared in more than one folder and were counted once")
+    lines.append("")
+    groups: dict[str, list[dict]] = {}
+    for row in table["claims"]:
+        groups.setdefault(row["group"], []).append(row)
+    for group, rows in groups.items():
+        lines += [f"## {group}", "",
+                  "| claim | metric | n (a/b) | a: mean ± 95% CI | b: mean ± 95% CI | difference a−b [CI] | "
+                  "relative | Welch p | Hedges' g [95% CI] | verdict | n/arm for 80% power | "
+                  "wall time per run, s: a; b (mean (min-max)) | skipped (a/b) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for row in rows:
+            w, g = row["welch"], row["hedges_g"]
+            level = "90%" if row["direction"] == "equal" else "95%"
+            diff = (f"{_fmt(w['diff'], 3)} [{_fmt(w['ci_low'], 3)}, {_fmt(w['ci_high'], 3)}] ({level})"
+                    if math.isfinite(w["diff"]) else "-")
+            effect = (f"{g['g']:.2f} [{g['ci_low']:.2f}, {g['ci_high']:.2f}]" if math.isfinite(g["g"]) else "-")
+            relative = f"{100 * row['relative_difference']:+.1f}%" if row["relative_difference"] is not None \
+                and math.isfinite(row["relative_difference"]) else "-"
+            power = row["n_for_80pct_power"]
+            margin = f" (margin ±{row['margin']:.3g})" if row["margin"] is not None else ""
+            skipped = "/".join(str(row["skipped"][k] + row["not_started"][k]) for k in (row["a"], row["b"]))
+            lines.append(
+                f"| {row['claim']}{margin} | {row['metric']} | {w['n_a']}/{w['n_b']} | {row['a']}: {_pm(row['arm_a'])} | "
+                f"{row['b']}: {_pm(row['arm_b'])} | {diff} | {relative} | {_p(w['p'])} | {effect} | "
+                f"**{row['verdict']}** | {power if power else '-'} | "
+                f"{_time(row['wall_time_s'][row['a']])}; {_time(row['wall_time_s'][row['b']])} | {skipped} |")
+        lines.append("")
+    if table["reach_the_goal"]:
+        first = table["reach_the_goal"][0]
+        lines += ["## Circle: the fraction of seeds that reach the goal", "",
+                  f"A seed *reaches the goal* when its final J ≥ {first['threshold']:.2f}, the midpoint of standing "
+                  f"still (J {first['J_stay']:.2f}) and the fastest way to the goal (J {first['J_fast']:.2f}, arriving "
+                  f"at step {first['fastest_arrival_step']}); that is the J of arriving at step {first['arrival_step']} "
+                  "and staying (roscom_opt/experiments/claims.py explains the choice).", "",
+                  "| arm | seeds | reach the goal | fraction [Wilson 95% CI] | per-seed J |", "|---|---|---|---|---|"]
+        for row in table["reach_the_goal"]:
+            r = row["reach"]
+            lines.append(f"| {row['label']} | {r['n']} | {r['k']} | {r['fraction']:.2f} [{r['ci_low']:.2f}, "
+                         f"{r['ci_high']:.2f}] | {', '.join(f'{v:.1f}' for v in row['J'])} |")
+        lines.append("")
+    lines += ["## Arms", "", "| arm | completed | skipped (started, not completed) | not started | "
+              "wall time per run, s (mean (min-max)) | total run time, s |", "|---|---|---|---|---|---|"]
+    for name, arm in table["arms"].items():
+        total = arm["wall_time_s"]["total"]
+        lines.append(f"| {name} | {arm['n']} | {arm['skipped']} | {arm['not_started']} | {_time(arm['wall_time_s'])} | "
+                     f"{_fmt(total, 5)} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def write_claims(folders: Sequence[str | Path], out: str | Path, claims: Sequence[Claim] = CLAIMS,
+                 keep_empty: bool = False) -> tuple[Path, Path, dict]:
+    """Read ``folders``, decide the claims and write ``out/claims.md`` and ``out/claims.json``."""
+    table = claims_table(collect_runs(folders), claims, keep_empty=keep_empty)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md, js = out / "claims.md", out / "claims.json"
+    md.write_text(format_claims(table))
+    js.write_text(json.dumps(table, indent=1, allow_nan=True) + "\n")
+    return md, js, table
+
+
+__all__ = ["ALPHA", "CLAIMS", "Claim", "ClaimsInputError", "METRICS", "NOISE_ARMS", "Run", "RunSet", "VERDICT_RULE",
+           "circle_reach_threshold", "claims_table", "collect_runs", "decide", "format_claims", "reach_table",
+           "sweep_command", "write_claims"]
