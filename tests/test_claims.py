@@ -169,3 +169,16 @@ def test_write_claims_keep_empty_lists_every_claim(fake_sweep, tmp_path):
     missing = next(r for r in table["claims"] if r["b"] == "cpo")
     assert missing["verdict"] == "inconclusive at n=6/0"
     assert json.loads(js.read_text())["alpha"] == 0.05
+
+
+def test_the_air_hockey_power_sweep_runs_every_arm_the_air_hockey_claims_name():
+    from roscom_opt.experiments.sweep_config import load_sweep
+
+    spec = load_sweep(ROOT / "configs" / "air_hockey_power.toml")
+    assert len(spec.runs) == 8 * 5 and spec.seeds == list(range(5))
+    assert {r.config["total_steps"] for r in spec.runs} == {180000}
+    by_label = {r.label: r.config for r in spec.runs}
+    assert by_label["roscom-euler"]["discretisation"] == "euler" and by_label["roscom-ppo"]["discretisation"] == "discrete"
+    assert by_label["cpo-d5"]["cost_limit"] == 5.0 and by_label["roscom-ppo"]["epoch_eval_episodes"] == 1
+    named = {arm for c in CLAIMS if c.env == "air_hockey" for arm in (c.a, c.b)}
+    assert named == set(by_label)
