@@ -16,6 +16,7 @@
                   [--policy random|smooth|boundary|RUN_DIR] [--noise-law gaussian|student_t3|uniform|bimodal]
                   [--out DIR]
     roscom codegen FILE.py [--out DIR] [--name NAME] [--example FUNCTION]
+    roscom codegen FILE.py --controller DIR [--name NAME]   (a C controller: docs/c_api.md)
 
 Usage errors (an unknown env or algo, a bad value) exit with code 2, a missing or
 already used run folder or a checkpoint that cannot be resumed with 1, an interrupt
@@ -29,7 +30,7 @@ import sys
 from pathlib import Path
 
 from .discrete import DISCRETISATIONS
-from .errors import CheckpointError, CodegenError, InvalidParameterError, MissingDependencyError
+from .errors import CheckpointError, CodegenError, InvalidParameterError, MissingDependencyError, UnsafePathError
 from .experiments.config import LAYER_MODES, NOISE_MODES, RISKS, TrainConfig, read_config_file
 from .experiments.demo import DEMO_TOTAL_STEPS
 from .experiments.registry import ALGORITHMS, ENVIRONMENTS
@@ -149,8 +150,14 @@ def _parser() -> argparse.ArgumentParser:
                         "you trust")
     c.add_argument("--out", type=Path, default=Path("generated"),
                    help="folder for the C files; nothing is written outside it (default generated)")
-    c.add_argument("--name", default="roscom_manifold",
-                   help="base name of NAME.c and NAME.h, and prefix of nothing else (default roscom_manifold)")
+    c.add_argument("--name", default=None,
+                   help="a C identifier: base name of NAME.c and NAME.h (default roscom_manifold); with --controller "
+                        "the prefix of every file, type and function of the controller (default roscom_controller)")
+    c.add_argument("--controller", type=Path, default=None, metavar="DIR",
+                   help="write a C controller into DIR instead: NAME_controller.h (the documented API: NAME_init, "
+                        "NAME_step, NAME_set_offsets), its sources, main.c and a Makefile (docs/c_api.md). FILE.py "
+                        "is a system file as `roscom verify --constraints` reads it, and its `layer_options` fix "
+                        "dt, the level, the limits and the gains")
     c.add_argument("--eta", type=float, default=0.99,
                    help="safety probability when FILE.py defines `constraints` (default 0.99); "
                         "ignored for a `manifold`, which is already tightened")
@@ -287,6 +294,18 @@ def _codegen(args) -> None:
 
     if not args.file.is_file():
         raise FileNotFoundError(f"no such file: {args.file}")
+    if args.controller is not None:
+        from .controller import write_controller
+        from .system_file import load_system
+
+        if args.example:
+            raise InvalidParameterError("--controller writes its own main.c; leave out --example")
+        name = args.name or "roscom_controller"
+        written = write_controller(load_system(args.file, eta=args.eta, risk=args.risk), args.controller, name)
+        print(f"wrote {len(written)} files to {args.controller}: {name}_controller.h is the API (docs/c_api.md); "
+              f"run make there for the example loop")
+        return
+    args.name = args.name or "roscom_manifold"
     namespace = runpy.run_path(str(args.file))
     manifold = namespace.get("manifold")
     if manifold is None and isinstance(namespace.get("constraints"), ConstraintSet):
@@ -344,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, FileExistsError) as exc:
         print(f"roscom: error: {exc}", file=sys.stderr)
         return 1
-    except (InvalidParameterError, MissingDependencyError) as exc:
+    except (InvalidParameterError, MissingDependencyError, UnsafePathError) as exc:
         print(f"roscom: error: {exc}", file=sys.stderr)
         return 2
     except (CodegenError, CheckpointError) as exc:

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import casadi as ca
 
@@ -20,27 +21,43 @@ from .errors import CodegenError, CompilerNotFoundError, UnsafePathError
 CFLAGS = ("-O2", "-fPIC", "-shared")
 
 
-def _check_name(name: str) -> str:
-    if not isinstance(name, str) or not name.isidentifier() or name.startswith("_"):
-        raise UnsafePathError(f"generated file name must be a C identifier without leading underscore, got {name!r}")
+_C_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+_C_KEYWORDS = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto if inline int long "
+    "register restrict return short signed sizeof static struct switch typedef union unsigned void volatile while "
+    "_Bool _Complex _Imaginary".split())
+
+
+def check_name(name: str) -> str:
+    """``name`` if it is a C identifier (ASCII, not a keyword, no leading underscore), else UnsafePathError."""
+    if not isinstance(name, str) or not _C_IDENTIFIER.fullmatch(name) or name in _C_KEYWORDS:
+        raise UnsafePathError(f"the generated name (--name) must be a C identifier: an ASCII letter, then letters, "
+                              f"digits or _, not a C keyword; got {name!r}")
     return name
 
 
-def _inside(directory: Path, filename: str) -> Path:
+def inside(directory: Path, filename: str) -> Path:
     target = (directory / filename).resolve()
     if target.parent != directory.resolve():
         raise UnsafePathError(f"{filename!r} would be written outside {str(directory)!r}")
     return target
 
 
-def generate(functions: Iterable[ca.Function], directory, name: str = "roscom_manifold") -> Path:
-    """Write ``name.c`` and ``name.h`` with every Function (same names) into ``directory``."""
-    name = _check_name(name)
+def generate(functions: Iterable[ca.Function], directory, name: str = "roscom_manifold", prefix: str = "") -> Path:
+    """Write ``name.c`` and ``name.h`` with every Function (same names) into ``directory``.
+
+    ``prefix`` goes before CasADi's own exported helpers (``casadi_version``, ...), so that two
+    generated files link into one program.
+    """
+    name = check_name(name)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    source = _inside(directory, f"{name}.c")
-    _inside(directory, f"{name}.h")
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"})
+    source = inside(directory, f"{name}.c")
+    inside(directory, f"{name}.h")
+    options = {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"}
+    if prefix:
+        options["prefix"] = prefix
+    gen = ca.CodeGenerator(f"{name}.c", options)
     for fn in functions:
         gen.add(fn)
     try:
@@ -65,10 +82,10 @@ def write_example(functions: Iterable[ca.Function], directory, function: str = "
     generate(functions, directory, name)
     templates = Path(__file__).with_name("templates")
     main = (templates / "controller_main.c").read_text()
-    main = main.replace("@HEADER@", f"{name}.h").replace("@FUNCTION@", _check_name(function))
-    _inside(directory, "main.c").write_text(main)
+    main = main.replace("@HEADER@", f"{name}.h").replace("@FUNCTION@", check_name(function))
+    inside(directory, "main.c").write_text(main)
     makefile = (templates / "Makefile").read_text().replace("@NAME@", name)
-    _inside(directory, "Makefile").write_text(makefile)
+    inside(directory, "Makefile").write_text(makefile)
     return directory / "Makefile"
 
 
@@ -84,14 +101,16 @@ def find_compiler() -> str:
         "or keep the interpreted path (compiled=False)")
 
 
-def compile_shared(source: Path, output: Path | None = None) -> Path:
-    """Compile one generated ``.c`` file into a shared library beside it (or at ``output``)."""
-    source = Path(source)
-    output = Path(output) if output else source.with_suffix(".so")
-    cmd = [find_compiler(), *CFLAGS, str(source), "-o", str(output), "-lm"]
+def compile_shared(sources: Path | Sequence[Path], output: Path | None = None, include: Path | None = None) -> Path:
+    """Compile generated ``.c`` files into one shared library (beside the first, or at ``output``)."""
+    sources = [Path(sources)] if isinstance(sources, (str, Path)) else [Path(p) for p in sources]
+    output = Path(output) if output else sources[0].with_suffix(".so")
+    cmd = [find_compiler(), *CFLAGS, *(["-I", str(include)] if include else []), *map(str, sources),
+           "-o", str(output), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise CodegenError(f"compiling {str(source)!r} failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
+        shown = ", ".join(repr(str(p)) for p in sources)
+        raise CodegenError(f"compiling {shown} failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
     return output
 
 

@@ -4,13 +4,16 @@
 (tightened) or ATACOM (``risk="none"``), ``mode`` decides null-space map or
 QP projection, ``level`` velocity or acceleration commands.
 
-The hot path, :meth:`SafetyLayer.command`, copies the inputs into
-preallocated arrays bound once to a compiled Function through
-``Function.buffer()``, triggers it, and reads preallocated outputs. Nothing
-symbolic is built and nothing is allocated per step but the returned copy.
+The hot path, :meth:`SafetyLayer.command`, in null-space mode with a compiler, is one call
+of the generated C controller's step (:mod:`roscom_opt.controller`): the same code a robot's
+controller links, so the two cannot drift apart. The interpreted path (``compiled=False``) and
+QP mode run the same step in Python around the map Function, bound once to preallocated arrays
+through ``Function.buffer()``. Nothing symbolic is built and nothing is allocated per step but
+the returned copy.
 """
 from __future__ import annotations
 
+import ctypes
 import warnings
 
 import casadi as ca
@@ -18,11 +21,12 @@ import numpy as np
 
 from .errors import (ActionError, CodegenError, CompilerNotFoundError, InvalidParameterError, QPSolverError,
                      StartOutsideError, StartOutsideWarning, StateError, shown)
+from . import controller as c_step
 from .discrete import DISCRETISATIONS
 from .fastcall import BoundFunction
 from .manifold import ConstraintManifold
 from .qp import ProjectionQP
-from .tracking import TrackingMargin
+from .tracking import MIN_SAMPLES, REFRESH, TrackingMargin
 from .tangent import null_space_svd, procrustes_align
 
 LEVELS = ("velocity", "acceleration")
@@ -110,9 +114,17 @@ class SafetyLayer:
         default_scale = float(finite.max()) if finite.size else 1.0
         self.action_scale = _limit(default_scale if action_scale is None else action_scale,
                                    self.action_dim, "action_scale")
+        self.K_c, self.K_v = float(K_c), float(K_v)
         self.compiled = False
-        self._functions = self._select_functions(compiled)
-        self._bind(K_c, K_v)
+        self._diagnostics = {"rank_deficient": False, "smallest_pivot": np.inf, "basis_resets": 0,
+                             "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0,
+                             "tracking_margin": 0.0, "cascade_restarts": 0}
+        self._c = self._compile_step(compiled) if mode == "nullspace" and compiled is not False else None
+        if self._c is None:
+            self._functions = self._select_functions(compiled)
+            self._bind()
+        else:
+            self._bind_compiled_step()
         self.qp_fallback = qp_fallback
         self.qp_gamma = float(K_c if qp_gamma is None else qp_gamma)
         self._qp = None
@@ -120,12 +132,53 @@ class SafetyLayer:
             eq = np.array([not r.has_slack for r in m.rows])
             self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
-        self.diagnostics = {"rank_deficient": False, "smallest_pivot": np.inf, "basis_resets": 0,
-                            "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0,
-                            "tracking_margin": 0.0, "cascade_restarts": 0}
         self._ready = False
 
     # ----- set-up ------------------------------------------------------------
+    def step_options(self) -> c_step.StepOptions:
+        """This layer's numbers, as the C controller's ``NAME_params`` holds them."""
+        m, t = self.manifold, self._tracking
+        kappa, sigma = np.zeros(m.n_rows), np.zeros(m.n_rows)
+        if t is not None:
+            kappa[t.rows], sigma[t.rows] = t.kappa, t.sigma
+        return c_step.StepOptions(
+            dt=self.dt, K_c=self.K_c, K_v=self.K_v, velocity_limit=self.velocity_limit.copy(),
+            acceleration_limit=self.acceleration_limit.copy(), action_scale=self.action_scale.copy(),
+            offsets=m.offsets.copy(), tracking=t is not None,
+            tracking_min_samples=t.min_samples if t else MIN_SAMPLES,
+            tracking_refresh=t.refresh if t else REFRESH,
+            tracking_kappa=kappa, tracking_sigma=sigma)
+
+    def _compile_step(self, compiled) -> c_step.CompiledStep | None:
+        try:
+            step = c_step.CompiledStep(self.manifold, self.level, self.discretisation, self.step_options())
+        except (CompilerNotFoundError, CodegenError) as exc:
+            if compiled is True:
+                raise
+            warnings.warn(f"safety layer runs on the interpreted CasADi path (slower): {exc}", RuntimeWarning)
+            return None
+        self.compiled = True
+        return step
+
+    def _bind_compiled_step(self) -> None:
+        """The compiled step's workspace, viewed in place; staging arrays for the inputs, bound once."""
+        m, c = self.manifold, self._c
+        k, nz = self.action_dim, m.nz
+        self._q, self._dq = np.zeros(m.nq), np.zeros(m.nq)
+        self._x, self._dx, self._p = np.zeros(m.nx), np.zeros(m.nx), np.zeros(m.np)
+        self._alpha = np.zeros(k)
+        self._command = np.zeros(m.nq)
+        self._pointers = {name: getattr(self, f"_{name}").ctypes.data
+                          for name in ("alpha", "q", "dq", "x", "dx", "p", "command")}
+        self._s = c.view("s")
+        self._N_prev = c.view("N_prev")
+        self._N_view = self._N_prev.reshape(k, nz).T
+        self._psi_prev = c.view("psi_prev")
+        self._c_offsets = c.view("offsets")
+        if self._tracking is not None:
+            self._tracking.share(c.view("innovation_sums"), c.view("margin"), c.view("innovation_count", ctypes.c_long))
+        self._u = c.outputs["u"]
+
     def _select_functions(self, compiled) -> dict[str, ca.Function]:
         # Only what this layer calls is compiled: the maps of other levels and discretisations would
         # multiply the compile time (tens of seconds on a 7-joint arm) for nothing.
@@ -147,7 +200,7 @@ class SafetyLayer:
         self.compiled = True
         return loaded
 
-    def _bind(self, K_c: float, K_v: float) -> None:
+    def _bind(self) -> None:
         m = self.manifold
         k, nz = self.action_dim, m.nz
         self._q, self._dq = np.zeros(m.nq), np.zeros(m.nq)
@@ -163,8 +216,8 @@ class SafetyLayer:
         self._predicted = np.zeros(m.n_rows)
         self._has_prediction = False
         inputs = {"q": self._q, "s": self._s, "x": self._x, "p": self._p, "r": self._r, "dx": self._dx,
-                  "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([float(K_c)]),
-                  "K_v": np.array([float(K_v)]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
+                  "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([self.K_c]),
+                  "K_v": np.array([self.K_v]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
                   "dt": np.array([self.dt]), "dq": self._dq, "psi_prev": self._psi_prev,
                   "predicted_prev": self._predicted}
         self._map = BoundFunction(self._functions[self._map_name], inputs)
@@ -182,7 +235,20 @@ class SafetyLayer:
 
         Arrays are overwritten by the next step; copy what you keep.
         """
-        return self._map.out
+        return self._c.outputs if self._c is not None else self._map.out
+
+    @property
+    def diagnostics(self) -> dict:
+        """The last step's: ``steps``, ``basis_resets``, ``rank_deficient``, ``predicted_excess``, ..."""
+        if self._c is not None:
+            c = self._c.diagnostics
+            self._diagnostics.update(
+                steps=c.steps, basis_resets=c.basis_resets, cascade_restarts=c.cascade_restarts,
+                smallest_pivot=c.smallest_pivot, rank_deficient=bool(c.rank_deficient),
+                predicted_excess=c.predicted_excess, tracking_margin=c.tracking_margin)
+            if self._ready:
+                self._diagnostics["start_violation"] = c.start_violation
+        return self._diagnostics
 
     @property
     def slack(self) -> np.ndarray:
@@ -200,11 +266,20 @@ class SafetyLayer:
         holds the largest excess.
         """
         m = self.manifold
-        self._copy_state(q0, dq0, x, dx, p)
-        self._update_offsets()
-        self._has_prediction = False
-        self._positions.trigger()
-        positions = self._positions.out["rows"]
+        if self._c is not None:
+            self._ready = False
+            self._stage_state(q0, dq0, x, dx, p)
+            self._c_offsets[:] = m.offsets
+            code = self._c.reset(*self._state_pointers(q0, dq0, x, dx, p))
+            if code < 0:
+                self._raise_step_error(code)
+            positions = self._c.view("positions")
+        else:
+            self._copy_state(q0, dq0, x, dx, p)
+            self._update_offsets()
+            self._has_prediction = False
+            self._positions.trigger()
+            positions = self._positions.out["rows"]
         outside = {m.rows[i].label: float(positions[i]) for i in m.slack_rows if positions[i] > START_TOLERANCE}
         if outside:
             listed = ", ".join(f"{label} by {excess:.3g}" for label, excess in outside.items())
@@ -212,11 +287,17 @@ class SafetyLayer:
             if strict:
                 raise StartOutsideError(message, outside)
             warnings.warn(message + "; error correction brings it back at rate K_c", StartOutsideWarning, stacklevel=2)
+        if self._c is not None:
+            self._diagnostics.update(qp_fallbacks=0, qp_status=None)
+            self._ready = True
+            return
         self._alpha[:] = 0.0
         self._start_from_state()
         self._jac.trigger()
         J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
-        self._N_view[...] = null_space_svd(J_z, self.action_dim)
+        # The basis closest to the first coordinate axes (joints first), as the C step starts: the same
+        # basis whatever the SVD's rotation within the null space, and alpha_i moves joint i where it can.
+        self._N_view[...] = procrustes_align(null_space_svd(J_z, self.action_dim), np.eye(m.nz, self.action_dim))
         self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
                                 predicted_excess=0.0, cascade_restarts=0,
                                 start_violation=float(max(0.0, positions[m.slack_rows].max(initial=0.0))))
@@ -230,6 +311,8 @@ class SafetyLayer:
         a = np.asarray(alpha, dtype=float)
         if a.size != self.action_dim:
             raise ActionError(f"action must have {self.action_dim} elements, got shape {a.shape}")
+        if self._c is not None:
+            return self._compiled_command(a, q, dq, x, dx, p)
         np.multiply(a.reshape(self.action_dim), self.action_scale, out=self._alpha)
         if not np.isfinite(self._alpha).all():
             raise ActionError(f"action contains NaN or inf: {shown(a)}")
@@ -277,6 +360,50 @@ class SafetyLayer:
                 self._psi_prev += 0.5 * self.dt * moved
         return command
 
+    def _compiled_command(self, a: np.ndarray, q, dq, x, dx, p) -> np.ndarray:
+        """One call of the compiled step; the action and the state staged in arrays bound once."""
+        self._alpha[:] = a.reshape(self.action_dim)
+        self._stage_state(q, dq, x, dx, p)
+        self._c_offsets[:] = self.manifold.offsets  # an online noise estimate re-tightens in place
+        ptr = self._pointers
+        code = self._c.step(ptr["alpha"], *self._state_pointers(q, dq, x, dx, p), ptr["command"])
+        if code:
+            if code < 0:
+                self._raise_step_error(code)
+            if code & c_step.WARN_CASCADE_RESTART:
+                self._warn_cascade_restart()
+        return self._command.copy()
+
+    def _stage_state(self, q, dq, x, dx, p) -> None:
+        for name, value, target in (("q", q, self._q), ("dq", dq, self._dq), ("x", x, self._x),
+                                    ("dx", dx, self._dx), ("p", p, self._p)):
+            if value is not None:
+                arr = np.asarray(value, dtype=float)
+                if arr.size != target.size:
+                    raise StateError(f"{name} must have {target.size} elements, got shape {arr.shape}")
+                target[:] = arr.reshape(target.size)
+
+    def _state_pointers(self, q, dq, x, dx, p) -> tuple:
+        """The staged arrays' addresses, NULL (None) for an input not given: the step keeps its last value."""
+        ptr = self._pointers
+        return (ptr["q"] if q is not None else None, ptr["dq"] if dq is not None else None,
+                ptr["x"] if x is not None else None, ptr["dx"] if dx is not None else None,
+                ptr["p"] if p is not None else None)
+
+    def _raise_step_error(self, code: int):
+        """The exception the Python path raises for what the compiled step refused."""
+        argument = c_step.ARGUMENTS.get(self._c.diagnostics.bad_argument, "?")
+        staged = {"alpha": self._alpha, "q": self._q, "dq": self._dq, "x": self._x, "dx": self._dx, "p": self._p}
+        if code == c_step.ERR_NULL_ARGUMENT:
+            raise StateError(f"{argument} is required at the {self.level} level")
+        if code == c_step.ERR_NONFINITE_INPUT and argument == "alpha":
+            raise ActionError(f"action contains NaN or inf: {shown(self._alpha)}")
+        if code == c_step.ERR_NONFINITE_INPUT:
+            raise StateError(f"{argument} contains NaN or inf: {shown(staged.get(argument))}")
+        if code == c_step.ERR_NONFINITE_OUTPUT:
+            raise StateError(f"safety layer produced a non-finite command {shown(self._u)} at q={shown(self._q)}")
+        raise StateError(f"the compiled safety step failed with code {code} (roscom_opt/templates/controller.h)")
+
     def _update_offsets(self) -> None:
         if self._tracking is None:
             self._r[:] = self.manifold.offsets
@@ -312,10 +439,13 @@ class SafetyLayer:
         self._start_from_state()
         self._map.trigger()
         self.diagnostics["cascade_restarts"] += 1
+        self._warn_cascade_restart()
+
+    def _warn_cascade_restart(self) -> None:
         warnings.warn(f"safety layer: the acceleration cascade's slack ran away (|s| > {SLACK_LIMIT:g}: a plant that "
                       f"did not follow the commands, or a QP projection far from them); restarted at "
                       f"q={shown(self._q)} (diagnostics['cascade_restarts'] = {self.diagnostics['cascade_restarts']})",
-                      RuntimeWarning, stacklevel=3)
+                      RuntimeWarning, stacklevel=4)
 
     def _start_from_state(self) -> None:
         """Slack from the state's rows and, for the acceleration cascade, its memory from the Euler step."""

@@ -50,20 +50,26 @@ class TrackingMargin:
             eta = 0.5 * (1.0 + eta) if c.is_equality else eta
             kappas.append(0.0 if measure == "none" else float(risk.kappa(eta, measure)))
             sigmas.append(m.noise[c.name].moments()[1] if measure != "none" else 0.0)
-        self._kappa, self._sigma = np.array(kappas), np.array(sigmas)
+        #: Each slack row's risk factor and declared noise std (in the order of ``rows``).
+        self.kappa, self.sigma = np.array(kappas), np.array(sigmas)
         self.margin = np.zeros(m.n_rows)
-        self._n = 0
+        self._count = np.zeros(1, dtype=np.int64)
         self._sums = np.zeros(2 * m.n_rows)  # [sum of innovations; sum of their squares], every row
 
     @property
     def samples(self) -> int:
-        return self._n
+        return int(self._count[0])
+
+    def share(self, sums: np.ndarray, margin: np.ndarray, count: np.ndarray) -> None:
+        """Keep the estimate in memory that compiled code updates (the C step's workspace), from now on."""
+        sums[:], margin[:], count[:] = self._sums, self.margin, self._count
+        self._sums, self.margin, self._count = sums, margin, count
 
     def mean(self) -> np.ndarray:
-        return self._sums[:self.margin.size][self.rows] / max(self._n, 1)
+        return self._sums[:self.margin.size][self.rows] / max(self.samples, 1)
 
     def std(self) -> np.ndarray:
-        n = self._n
+        n = self.samples
         if n < 2:
             return np.zeros(self.rows.size)
         squares = self._sums[self.margin.size:][self.rows]
@@ -72,11 +78,12 @@ class TrackingMargin:
     def accumulate(self, moments: np.ndarray) -> bool:
         """Add one step's ``[innovation; innovation^2]`` (all rows); True when the margins were refreshed."""
         np.add(self._sums, moments, out=self._sums)
-        self._n += 1
-        if self._n < self.min_samples or self._n % self.refresh:
+        self._count[0] += 1
+        n = self.samples
+        if n < self.min_samples or n % self.refresh:
             return False
         self.margin[self.rows] = np.maximum(
-            self.mean() + self._kappa * (np.sqrt(self._sigma ** 2 + self.std() ** 2) - self._sigma), 0.0)
+            self.mean() + self.kappa * (np.sqrt(self.sigma ** 2 + self.std() ** 2) - self.sigma), 0.0)
         return True
 
     def update(self, measured: np.ndarray, predicted: np.ndarray) -> bool:

@@ -134,25 +134,48 @@ def test_predicted_excess_reports_a_binding_box():
     assert layer.diagnostics["predicted_excess"] > 1e-3
 
 
+def _carry_over(compiled, interpreted):
+    """The compiled step's carried state (slack, basis, cascade memory, prediction, tracking) into the
+    interpreted layer: each step then starts from the same state. Over a rollout the two would part at
+    a threshold (the basis defect's 1e-9, a slack landing on zero) that round-off of the two SVD
+    fallbacks, LAPACK's and the C Jacobi's, puts on different sides."""
+    c = compiled._c
+    interpreted._s[:], interpreted._N_prev[:], interpreted._psi_prev[:] = compiled._s, compiled._N_prev, compiled._psi_prev
+    interpreted._predicted[:] = c.view("predicted_prev")
+    interpreted._has_prediction = bool(c._head.has_prediction)
+    t, u = interpreted.tracking, compiled.tracking
+    if t is not None:
+        t._sums[:], t.margin[:], t._count[:] = u._sums, u.margin, u._count
+
+
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
 @pytest.mark.parametrize("name", ["arm3", "arm7"])
-def test_generated_c_runs_the_same_rollout_as_python(name, level):
+def test_the_compiled_step_equals_the_interpreted_step(name, level):
+    """The C step (templates/controller.c around the generated map) against the Python step around
+    the interpreted map, from the same state at each of 300 steps: commands, slack, basis to 1e-9."""
     m, q, x, dx, p, v_max, a_max = _system(name)
     kwargs = dict(level=level, velocity_limit=v_max, acceleration_limit=a_max)
     compiled, interpreted = ro.SafetyLayer(m, DT, compiled=True, **kwargs), ro.SafetyLayer(m, DT, compiled=False,
                                                                                            **kwargs)
-    assert compiled.compiled
+    assert compiled.compiled and compiled._c is not None
     dq = np.zeros(m.nq)
     for layer in (compiled, interpreted):
         layer.reset(q, dq, x, p, dx)
+    np.testing.assert_allclose(compiled._N_prev, interpreted._N_prev, rtol=0, atol=1e-9)  # the same start basis
     rng = np.random.default_rng(5)
+    resets = 0
     for _ in range(300):
+        _carry_over(compiled, interpreted)
         alpha = rng.uniform(-1, 1, m.tangent_dim)
         a = compiled.command(alpha, q, dq, x, dx, p)
         b = interpreted.command(alpha, q, dq, x, dx, p)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(compiled._s, interpreted._s, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(compiled._N_prev, interpreted._N_prev, rtol=0, atol=1e-9)
+        resets = compiled.diagnostics["basis_resets"]
         q, dq = integrate(level, q, dq, a, DT)
         x = x + DT * dx
+    assert compiled.diagnostics["steps"] == 300 and resets == interpreted.diagnostics["basis_resets"]
 
 
 def test_a_runaway_slack_restarts_the_cascade_instead_of_failing():

@@ -1,0 +1,350 @@
+"""The safety layer's step as a C controller: the sources a robot's controller builds, and the
+library :class:`~roscom_opt.layer.SafetyLayer` runs, which are the same sources.
+
+``templates/controller.c`` is the step around the generated map: the discrete-time (or Euler)
+map, slack integration, the tangent basis carried from step to step with its SVD fallback
+(one-sided Jacobi and an orthogonal Procrustes alignment, in C), the acceleration cascade's
+restart, the tracking margin, non-finite input refusal and return codes. Only the Functions it
+calls are generated (``NAME_functions.c``, renamed ``NAME_map``, ``NAME_jacobian``, ...), so
+that two controllers link into one program.
+
+- :func:`write_controller` writes the folder ``roscom codegen FILE.py --controller DIR`` makes:
+  ``NAME_controller.h`` (the documented API), ``NAME_controller.c``, ``NAME_functions.c/.h``,
+  ``NAME_params.c`` (the system file's layer options and start), ``main.c`` and a ``Makefile``.
+- :class:`CompiledStep` compiles the same sources but ``NAME_params.c`` (cached by their hash, so a
+  new noise estimate or eta reuses the library) and binds one workspace, held in numpy memory, by
+  ctypes: the layer's arrays are views into it, and one step is one foreign call.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .codegen import CodegenError, cache_dir, check_name, compile_shared, generate, inside
+from .errors import InvalidParameterError
+
+TEMPLATES = Path(__file__).with_name("templates")
+# Where each map input lives in the workspace (templates/controller.h).
+_INPUTS = {"q": "ws->q", "s": "ws->s", "x": "ws->x", "p": "ws->p", "r": "ws->r", "dx": "ws->dx", "dq": "ws->dq",
+           "N_prev": "ws->N_prev", "alpha": "ws->alpha", "K_c": "&ws->params.K_c", "K_v": "&ws->params.K_v",
+           "v_max": "ws->params.velocity_limit", "a_max": "ws->params.acceleration_limit", "dt": "&ws->params.dt",
+           "psi_prev": "ws->psi_prev", "predicted_prev": "ws->predicted_prev"}
+# Return codes (templates/controller.h).
+WARN_BASIS_RESET, WARN_RANK_DEFICIENT, WARN_BOX_BINDING, WARN_CASCADE_RESTART, WARN_START_OUTSIDE = 1, 2, 4, 8, 16
+ERR_NULL_ARGUMENT, ERR_NOT_INITIALISED, ERR_NONFINITE_INPUT, ERR_NONFINITE_OUTPUT, ERR_BASIS, ERR_EVALUATION, \
+    ERR_PARAMETER = -1, -2, -3, -4, -5, -6, -7
+ARGUMENTS = {1: "alpha", 2: "q", 3: "dq", 4: "x", 5: "dx", 6: "p", 7: "u", 8: "r", 9: "workspace", 10: "params"}
+PARAMETERS = {1: "dt", 2: "K_c", 3: "K_v", 4: "velocity_limit", 5: "acceleration_limit", 6: "action_scale",
+              7: "offsets", 8: "tracking"}
+
+
+@dataclass(frozen=True)
+class StepOptions:
+    """The numbers a step runs with: a :class:`~roscom_opt.layer.SafetyLayer`'s, as the C ``NAME_params``."""
+
+    dt: float
+    K_c: float
+    K_v: float
+    velocity_limit: np.ndarray
+    acceleration_limit: np.ndarray
+    action_scale: np.ndarray
+    offsets: np.ndarray
+    tracking: bool
+    tracking_min_samples: int
+    tracking_refresh: int
+    tracking_kappa: np.ndarray
+    tracking_sigma: np.ndarray
+
+
+class ControllerSource:
+    """The C of one manifold's controller at one level and discretisation (null-space mode)."""
+
+    def __init__(self, manifold, level: str, discretisation: str, name: str):
+        self.manifold, self.level, self.discretisation = manifold, level, discretisation
+        self.name = check_name(name)
+        discrete = discretisation == "discrete"
+        self.cascade = discrete and level == "acceleration"
+        every = manifold.functions
+        # Role -> the manifold's Function; the rows and positions coincide at the velocity level.
+        self.roles = {"map": ("discrete_" if discrete else "") + f"{level}_map", "jacobian": "manifold_jacobian",
+                      "rows": "constraint_rows" if level == "velocity" else "viability_rows",
+                      "positions": "constraint_rows"}
+        if self.cascade:
+            self.roles["start"] = "discrete_acceleration_start"
+        self._c_names = {}
+        self.functions: list[ca.Function] = []
+        for source in dict.fromkeys(self.roles.values()):
+            c_name = f"{self.name}_{source}"
+            self._c_names[source] = c_name
+            self.functions.append(_renamed(every[source], c_name))
+        self.map = every[self.roles["map"]]
+        self.outputs = {}
+        offset = 0
+        for i in range(self.map.n_out()):
+            self.outputs[self.map.name_out(i)] = (offset, self.map.nnz_out(i))
+            offset += self.map.nnz_out(i)
+        self.n_out = offset
+
+    # ---- the files -------------------------------------------------------------------------------
+    def _substitute(self, text: str, source: str) -> str:
+        m = self.manifold
+        sizes = [self.functions[i] for i in range(len(self.functions))]
+        values = {
+            "@NAME@": self.name, "@VERSION@": _package_version(), "@SOURCE@": source, "@LEVEL@": self.level,
+            "@DISCRETISATION@": self.discretisation, "@NQ@": str(m.nq), "@NX@": str(m.nx), "@NP@": str(m.np),
+            "@N_ROWS@": str(m.n_rows), "@N_SLACK@": str(m.n_slack), "@ACTION_DIM@": str(m.tangent_dim),
+            "@ACCELERATION@": str(int(self.level == "acceleration")),
+            "@DISCRETE@": str(int(self.discretisation == "discrete")),
+            "@RANK_TOL@": _c_double(m.rank_tol), "@SLACK_EXP@": str(int(m.slack.kind == "exp")),
+            "@SLACK_BETA@": _c_double(m.slack.beta),
+            "@SLACK_ROWS@": ", ".join(str(int(i)) for i in m.slack_rows) or "0",
+            "@OUTPUT_NAMES@": ", ".join(self.outputs),
+            "@WORK_SIZES@": "\n".join([
+                f"#define {self.name}_N_OUT {max(self.n_out, 1)} /* the map's outputs, back to back */",
+                f"#define {self.name}_SZ_ARG {max(max(f.sz_arg() for f in sizes), 1)}",
+                f"#define {self.name}_SZ_RES {max(max(f.sz_res() for f in sizes), 1)}",
+                f"#define {self.name}_SZ_IW {max(f.sz_iw() for f in sizes)}",
+                f"#define {self.name}_SZ_W {max(f.sz_w() for f in sizes)}", ""]),
+            "@GLUE@": self._glue(),
+        }
+        for key, value in values.items():
+            text = text.replace(key, value)
+        return text
+
+    def _glue(self) -> str:
+        lines = ["/* The map's outputs in ws->out (generated). */"]
+        for out_name, (offset, _) in self.outputs.items():
+            lines.append(f"#define OUT_{out_name.upper()} {offset}")
+        lines.append("static const struct { const char* name; long offset; long length; } outputs[] = {")
+        lines += [f'    {{"{n}", {o}, {k}}},' for n, (o, k) in self.outputs.items()]
+        lines.append("};")
+        results = {"jacobian": {"J_z": "ws->J_z", "J_x": "ws->J_x"}, "rows": {"rows": "ws->rows"},
+                   "positions": {"rows": "ws->positions"}, "start": {"psi_start": "ws->psi_start"}}
+        for role, source in self.roles.items():
+            fn = self.manifold.functions[source]
+            lines.append(f"static int call_{role}({self.name}_workspace* ws) {{")
+            for i in range(fn.n_in()):
+                lines.append(f"  ws->arg[{i}] = {_INPUTS[fn.name_in(i)]};")
+            for i in range(fn.n_out()):
+                target = (f"ws->out + OUT_{fn.name_out(i).upper()}" if role == "map"
+                          else results[role][fn.name_out(i)])
+                lines.append(f"  ws->res[{i}] = {target};")
+            lines.append(f"  return {self._c_names[source]}(ws->arg, ws->res, ws->iw, ws->w, 0);")
+            lines.append("}")
+        return "\n".join(lines)
+
+    def write_step(self, directory: Path, source: str) -> list[Path]:
+        """``NAME_controller.h``, ``NAME_controller.c`` and ``NAME_functions.c/.h``: the step itself."""
+        directory.mkdir(parents=True, exist_ok=True)
+        functions = generate(self.functions, directory, f"{self.name}_functions", prefix=f"{self.name}_")
+        # CasADi's calling convention passes every work pointer to every Function, used or not.
+        functions.write_text('#pragma GCC diagnostic ignored "-Wunused-parameter"\n' + functions.read_text())
+        written = [functions, directory / f"{self.name}_functions.h"]
+        for template, target in (("controller.h", f"{self.name}_controller.h"),
+                                 ("controller.c", f"{self.name}_controller.c")):
+            path = inside(directory, target)
+            path.write_text(self._substitute((TEMPLATES / template).read_text(), source))
+            written.append(path)
+        return written
+
+    def write_params(self, directory: Path, source: str, options: StepOptions, start: Mapping[str, np.ndarray]) -> Path:
+        """``NAME_params.c``: ``options`` as ``NAME_default_params``, the start, and ``NAME_init``."""
+        m = self.manifold
+
+        def array(values, n):
+            values = np.asarray(values, dtype=float).reshape(-1)
+            return "{" + (", ".join(_c_double(v) for v in values) if n else "0") + "}"
+
+        params = ",\n".join([
+            f"  .dt = {_c_double(options.dt)}", f"  .K_c = {_c_double(options.K_c)}",
+            f"  .K_v = {_c_double(options.K_v)}",
+            f"  .velocity_limit = {array(options.velocity_limit, m.nq)}",
+            f"  .acceleration_limit = {array(options.acceleration_limit, m.nq)}",
+            f"  .action_scale = {array(options.action_scale, m.tangent_dim)}",
+            f"  .offsets = {array(options.offsets, m.n_rows)}",
+            f"  .tracking = {int(options.tracking)}",
+            f"  .tracking_min_samples = {int(options.tracking_min_samples)}",
+            f"  .tracking_refresh = {int(options.tracking_refresh)}",
+            f"  .tracking_kappa = {array(options.tracking_kappa, m.n_rows)}",
+            f"  .tracking_sigma = {array(options.tracking_sigma, m.n_rows)}"])
+        text = self._substitute((TEMPLATES / "controller_params.c").read_text(), source)
+        text = text.replace("@PARAMS@", params)
+        for key, n in (("q0", m.nq), ("dq0", m.nq), ("x0", m.nx), ("dx0", m.nx), ("p0", m.np)):
+            text = text.replace(f"@{key.upper()}@", array(start[key], n)[1:-1])
+        path = inside(directory, f"{self.name}_params.c")
+        path.write_text(text)
+        return path
+
+
+def write_controller(system, directory, name: str = "roscom_controller") -> list[Path]:
+    """The controller folder of a :class:`~roscom_opt.system_file.System` (``roscom codegen --controller``).
+
+    The system file must define ``layer_options`` (at least ``dt``): a controller's period, level,
+    limits and gains are part of its safety promise, so none is guessed. QP mode is Python-only.
+    """
+    from .layer import SafetyLayer  # the layer decides the options' defaults, as in training
+
+    path = getattr(system, "path", "the system")
+    if not system.layer_options:
+        raise InvalidParameterError(
+            f"{path} defines no `layer_options`: a C controller needs its control period and level fixed, e.g. "
+            "layer_options = {'dt': 0.01, 'level': 'velocity', 'velocity_limit': 2.0}")
+    if "dt" not in system.layer_options:
+        raise InvalidParameterError(f"{path}: `layer_options` has no 'dt' (the control period the map is built for)")
+    if system.layer_options.get("mode", "nullspace") != "nullspace":
+        raise InvalidParameterError(f"{path}: layer_options mode={system.layer_options['mode']!r}: the C controller is "
+                                    "the null-space map; the QP projection stays in Python (SafetyLayer)")
+    name = check_name(name)
+    layer = system.layer(compiled=False)  # checks every option, names a bad level or limit
+    directory = Path(directory)
+    source = ControllerSource(system.manifold, layer.level, layer.discretisation, name)
+    label = Path(str(path)).name
+    written = source.write_step(directory, label)
+    start = {"q0": system.q0, "dq0": system.dq0, "x0": system.x0, "dx0": system.dx0, "p0": system.p0}
+    written.append(source.write_params(directory, label, layer.step_options(), start))
+    main = inside(directory, "main.c")
+    main.write_text(source._substitute((TEMPLATES / "controller_example.c").read_text(), label))
+    makefile = inside(directory, "Makefile")
+    makefile.write_text((TEMPLATES / "controller.mk").read_text().replace("@NAME@", name))
+    return written + [main, makefile]
+
+
+# ---- the library the layer calls ---------------------------------------------------------------
+
+def _structs(nq: int, action_dim: int, n_rows: int):
+    d = ctypes.c_double
+
+    class Params(ctypes.Structure):
+        _fields_ = [("dt", d), ("K_c", d), ("K_v", d), ("velocity_limit", d * max(nq, 1)),
+                    ("acceleration_limit", d * max(nq, 1)), ("action_scale", d * max(action_dim, 1)),
+                    ("offsets", d * max(n_rows, 1)), ("tracking", ctypes.c_int),
+                    ("tracking_min_samples", ctypes.c_long), ("tracking_refresh", ctypes.c_long),
+                    ("tracking_kappa", d * max(n_rows, 1)), ("tracking_sigma", d * max(n_rows, 1))]
+
+    class Diagnostics(ctypes.Structure):
+        _fields_ = [("steps", ctypes.c_long), ("basis_resets", ctypes.c_long), ("cascade_restarts", ctypes.c_long),
+                    ("smallest_pivot", d), ("predicted_excess", d), ("tracking_margin", d), ("start_violation", d),
+                    ("rank_deficient", ctypes.c_int), ("bad_argument", ctypes.c_int), ("status", ctypes.c_int)]
+
+    class Head(ctypes.Structure):  # the workspace's first members, as templates/controller.h lays them out
+        _fields_ = [("params", Params), ("diagnostics", Diagnostics), ("ready", ctypes.c_int),
+                    ("has_prediction", ctypes.c_int)]
+
+    return Params, Diagnostics, Head
+
+
+class CompiledStep:
+    """One controller workspace in numpy memory, stepped by the compiled ``templates/controller.c``."""
+
+    NAME = "roscom_layer"
+
+    def __init__(self, manifold, level: str, discretisation: str, options: StepOptions, directory=None):
+        source = ControllerSource(manifold, level, discretisation, self.NAME)
+        self.source = source
+        library = _compile(source, directory)
+        self._lib = lib = ctypes.CDLL(str(library))
+        prefix = self.NAME
+        vp, c_int = ctypes.c_void_p, ctypes.c_int
+        self._step = getattr(lib, f"{prefix}_step")
+        self._step.argtypes, self._step.restype = [vp] * 8, c_int
+        self._reset = getattr(lib, f"{prefix}_reset")
+        self._reset.argtypes, self._reset.restype = [vp] * 6, c_int
+        self._init = getattr(lib, f"{prefix}_init_params")
+        self._init.argtypes, self._init.restype = [vp] * 6, c_int
+        size = getattr(lib, f"{prefix}_workspace_size")
+        size.restype = ctypes.c_ulong
+        member = getattr(lib, f"{prefix}_member")
+        member.argtypes, member.restype = [vp, ctypes.c_char_p, ctypes.POINTER(ctypes.c_long)], vp
+        self._memory = np.zeros(int(size()) + 64, dtype=np.uint8)
+        address = self._memory.ctypes.data
+        self.address = address + (-address) % 64
+        Params, Diagnostics, Head = _structs(manifold.nq, manifold.tangent_dim, manifold.n_rows)
+        self._head = Head.from_address(self.address)
+        self.diagnostics = self._head.diagnostics
+
+        def view(name: str, ctype=ctypes.c_double) -> np.ndarray:
+            length = ctypes.c_long()
+            pointer = member(self.address, name.encode(), ctypes.byref(length))
+            if not pointer:
+                raise CodegenError(f"the compiled controller has no member {name!r}")
+            return np.ctypeslib.as_array((ctype * max(length.value, 1)).from_address(pointer))[:length.value]
+
+        self.view = view
+        out = view("out")
+        self.outputs = {k: out[o:o + n] for k, (o, n) in source.outputs.items()}
+        self.params = Params()
+        self._set_params(options)
+        if self._init(self.address, ctypes.addressof(self.params), None, None, None, None) < 0:
+            raise InvalidParameterError(f"controller option {PARAMETERS.get(self.diagnostics.bad_argument)!r} "
+                                        "is out of range")
+
+    def _set_params(self, o: StepOptions) -> None:
+        p = self.params
+        p.dt, p.K_c, p.K_v = o.dt, o.K_c, o.K_v
+        for field, values in (("velocity_limit", o.velocity_limit), ("acceleration_limit", o.acceleration_limit),
+                              ("action_scale", o.action_scale), ("offsets", o.offsets),
+                              ("tracking_kappa", o.tracking_kappa), ("tracking_sigma", o.tracking_sigma)):
+            target = getattr(p, field)
+            for i, v in enumerate(np.asarray(values, dtype=float).reshape(-1)):
+                target[i] = v
+        p.tracking, p.tracking_min_samples, p.tracking_refresh = int(o.tracking), o.tracking_min_samples, \
+            o.tracking_refresh
+
+    def reset(self, q, dq, x, dx, p) -> int:
+        return self._reset(self.address, q, dq, x, dx, p)
+
+    def step(self, alpha, q, dq, x, dx, p, u) -> int:
+        return self._step(self.address, alpha, q, dq, x, dx, p, u)
+
+    @property
+    def ready(self) -> bool:
+        return bool(self._head.ready)
+
+
+def _compile(source: ControllerSource, directory=None) -> Path:
+    """The step's shared library: generated into a staging folder, cached by the hash of its sources."""
+    staging = Path(directory) if directory else cache_dir() / "staging" / f"controller-{os.getpid()}"
+    files = source.write_step(staging, "roscom_opt.SafetyLayer")
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(files))).hexdigest()[:16]
+    target = Path(directory) if directory else cache_dir() / digest
+    target.mkdir(parents=True, exist_ok=True)
+    library = target / f"lib{source.name}.so"
+    if not library.is_file():
+        tmp = target / f".lib{source.name}.{os.getpid()}.so"
+        compile_shared([p for p in files if p.suffix == ".c"], tmp, include=staging)
+        os.replace(tmp, library)  # atomic: a concurrent loader never sees a half-written library
+    if not directory:
+        shutil.rmtree(staging, ignore_errors=True)
+    return library
+
+
+def _renamed(fn: ca.Function, name: str) -> ca.Function:
+    """``fn`` under another C name (SX re-traced as it is; an MX Function wrapped)."""
+    inputs = fn.sx_in() if fn.is_a("SXFunction") else fn.mx_in()
+    return ca.Function(name, inputs, fn.call(inputs), fn.name_in(), fn.name_out())
+
+
+def _c_double(value: float) -> str:
+    value = float(value)
+    if math.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"
+    if math.isnan(value):
+        raise InvalidParameterError("a controller option is NaN")
+    return repr(value)
+
+
+def _package_version() -> str:
+    from . import __version__
+    return __version__
+
+
+__all__ = ["ControllerSource", "CompiledStep", "StepOptions", "write_controller"]
