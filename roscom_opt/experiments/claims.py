@@ -241,9 +241,12 @@ def collect_runs(folders: Iterable[str | Path]) -> RunSet:
             if key in seen:
                 first = seen[key]
                 if not math.isclose(_number(first.summary.get("J")), _number(summary.get("J")), rel_tol=1e-12):
+                    config = _normalised_config(run_dir / "config.json")
+                    diff = sorted(k for k in config if k not in PER_RUN_KEYS and config[k] != first.config.get(k))
+                    why = f"; their configs differ in {diff}" if diff else ""
                     raise ClaimsInputError(f"{run_dir} and {first.folder} are both {env}/{label}/seed{seed} but "
-                                           f"report different J ({summary.get('J')} vs {first.summary.get('J')}); "
-                                           "pass one of the two folders")
+                                           f"report different J ({summary.get('J')} vs {first.summary.get('J')})"
+                                           f"{why}; pass one of the two folders")
                 runs.duplicates += 1
                 continue
             config = _normalised_config(run_dir / "config.json")
