@@ -300,12 +300,12 @@ def _codegen(args) -> None:
 
         if args.example:
             raise InvalidParameterError("--controller writes its own main.c; leave out --example")
-        name = args.name or "roscom_controller"
+        name = "roscom_controller" if args.name is None else args.name
         written = write_controller(load_system(args.file, eta=args.eta, risk=args.risk), args.controller, name)
         print(f"wrote {len(written)} files to {args.controller}: {name}_controller.h is the API (docs/c_api.md); "
               f"run make there for the example loop")
         return
-    args.name = args.name or "roscom_manifold"
+    args.name = "roscom_manifold" if args.name is None else args.name
     namespace = runpy.run_path(str(args.file))
     manifold = namespace.get("manifold")
     if manifold is None and isinstance(namespace.get("constraints"), ConstraintSet):

@@ -1,0 +1,236 @@
+"""The C controller: the shipped folder against the Python layer, its build, memory and faults."""
+import ctypes
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roscom_opt import controller as c_step
+from roscom_opt.cli import main
+from roscom_opt.errors import InvalidParameterError, SystemFileError, UnsafePathError
+from roscom_opt.plant_task import integrate
+from roscom_opt.system_file import load_system
+
+ROOT = Path(__file__).resolve().parents[1]
+ARM = ROOT / "examples" / "three_link_arm.py"
+ACCELERATION_OPTIONS = ('layer_options = {"dt": 0.01, "level": "acceleration", "velocity_limit": 2.0, '
+                        '"acceleration_limit": 20.0, "K_c": 10.0, "K_v": 20.0}\n')
+needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
+HARNESS_STEPS = 100_000
+ACTIONS = 4096  # main.c reuses the actions file from its start when it runs out
+
+
+def _system_file(tmp_path, level):
+    if level == "velocity":
+        return ARM
+    path = tmp_path / "arm_acceleration.py"
+    path.write_text(ARM.read_text() + "\n" + ACCELERATION_OPTIONS)
+    return path
+
+
+def _controller(tmp_path, level, name="arm"):
+    folder = tmp_path / f"{name}_{level}"
+    assert main(["codegen", str(_system_file(tmp_path, level)), "--controller", str(folder), "--name", name]) == 0
+    return folder
+
+
+def _make(folder, target="controller"):
+    run = subprocess.run(["make", "-s", target], cwd=folder, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert "warning" not in run.stderr  # -Wall -Wextra -Werror: nothing to say
+    return folder / target
+
+
+@needs_cc
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_the_c_harness_runs_the_python_layer_for_1e5_steps(tmp_path, level):
+    """main.c (the shipped example, built -Wall -Wextra -Werror) against SafetyLayer, same start, same actions."""
+    folder = _controller(tmp_path, level)
+    binary = _make(folder)
+    system = load_system(_system_file(tmp_path, level))
+    layer = system.layer()
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-1, 1, (ACTIONS, layer.action_dim))
+    actions.tofile(folder / "actions.bin")
+    run = subprocess.run([str(binary), "--steps", str(HARNESS_STEPS), "--actions", "actions.bin", "--commands",
+                          "commands.bin"], cwd=folder, capture_output=True, text=True, check=True)
+    assert f"{HARNESS_STEPS} steps" in run.stdout
+    from_c = np.fromfile(folder / "commands.bin").reshape(HARNESS_STEPS, layer.nq)
+
+    q, dq, x = system.q0.copy(), system.dq0.copy(), system.x0.copy()
+    layer.reset(q, dq, x, system.p0)
+    worst, moved = 0.0, 0.0
+    for k in range(HARNESS_STEPS):
+        u = layer.command(actions[k % ACTIONS], q, dq, x, system.dx0, system.p0)
+        worst = max(worst, float(np.max(np.abs(u - from_c[k]))))
+        moved = max(moved, float(np.max(np.abs(u))))
+        q, dq = integrate(level, q, dq, u, system.dt)
+        x = x + system.dt * system.dx0
+    assert worst <= 1e-9
+    assert moved > 0.1  # the loop did move the arm
+
+
+@needs_cc
+def test_the_controller_is_clean_under_address_and_undefined_behaviour_sanitizers(tmp_path):
+    for level in ("velocity", "acceleration"):
+        binary = _make(_controller(tmp_path, level), "controller-sanitize")
+        run = subprocess.run([str(binary), "--steps", "20000"], capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr
+
+
+@needs_cc
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed (Debian package valgrind)")
+def test_the_control_loop_uses_no_heap(tmp_path):
+    """Memcheck: no error, and as many allocations for 3000 steps as for 10 (stdio's buffer): none per step."""
+    binary = _make(_controller(tmp_path, "acceleration"))
+
+    def heap(steps):
+        run = subprocess.run(["valgrind", "--error-exitcode=99", str(binary), "--steps", str(steps)],
+                             capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert "ERROR SUMMARY: 0 errors" in run.stderr
+        return int(re.search(r"total heap usage: ([\d,]+) allocs", run.stderr).group(1).replace(",", ""))
+
+    assert heap(3000) == heap(10) <= 1
+
+
+@pytest.fixture
+def arm_step():
+    system = load_system(ARM)
+    layer = system.layer(compiled=False)
+    step = c_step.CompiledStep(system.manifold, layer.level, layer.discretisation, layer.step_options())
+    return system, step
+
+
+def _pointer(array):
+    return array.ctypes.data
+
+
+@needs_cc
+def test_non_finite_and_missing_inputs_are_refused_without_touching_u_or_the_state(arm_step):
+    system, step = arm_step
+    q, alpha, u = system.q0.copy(), np.zeros(3), np.full(3, 7.0)
+    assert step.step(_pointer(alpha), _pointer(q), None, None, None, None, _pointer(u)) == c_step.ERR_NOT_INITIALISED
+    assert step.reset(_pointer(q), None, None, None, None) == 0 and step.ready
+    slack = step.view("s").copy()
+    bad = q.copy()
+    bad[1] = np.nan
+    assert step.step(_pointer(alpha), _pointer(bad), None, None, None, None, _pointer(u)) == c_step.ERR_NONFINITE_INPUT
+    assert c_step.ARGUMENTS[step.diagnostics.bad_argument] == "q"
+    alpha_bad = np.array([0.0, np.inf, 0.0])
+    assert step.step(_pointer(alpha_bad), _pointer(q), None, None, None, None, _pointer(u)) == \
+        c_step.ERR_NONFINITE_INPUT
+    assert c_step.ARGUMENTS[step.diagnostics.bad_argument] == "alpha"
+    assert step.step(_pointer(alpha), None, None, None, None, None, _pointer(u)) == c_step.ERR_NULL_ARGUMENT
+    assert c_step.ARGUMENTS[step.diagnostics.bad_argument] == "q"
+    assert np.all(u == 7.0) and np.array_equal(step.view("s"), slack) and step.diagnostics.steps == 0
+    assert step.step(_pointer(alpha), _pointer(q), None, None, None, None, _pointer(u)) == 0
+    assert np.all(np.isfinite(u)) and step.diagnostics.steps == 1
+
+
+@needs_cc
+def test_set_offsets_refuses_non_finite_values_and_takes_effect_at_the_next_step(arm_step):
+    system, step = arm_step
+    set_offsets = getattr(step._lib, f"{step.NAME}_set_offsets")
+    set_offsets.argtypes, set_offsets.restype = [ctypes.c_void_p] * 2, ctypes.c_int
+    q, alpha, u = system.q0.copy(), np.zeros(3), np.zeros(3)
+    step.reset(_pointer(q), None, None, None, None)
+    before = step.view("offsets").copy()
+    bad = before.copy()
+    bad[0] = np.nan
+    assert set_offsets(step.address, _pointer(bad)) == c_step.ERR_NONFINITE_INPUT
+    assert np.array_equal(step.view("offsets"), before)
+    wider = before + 0.01
+    assert set_offsets(step.address, _pointer(wider)) == 0
+    step.step(_pointer(alpha), _pointer(q), None, None, None, None, _pointer(u))
+    np.testing.assert_array_equal(step.view("r"), wider)
+
+
+@needs_cc
+def test_an_option_out_of_range_is_named(arm_step):
+    system, step = arm_step
+    layer = system.layer(compiled=False)
+    options = layer.step_options()
+    bad = c_step.StepOptions(**{**options.__dict__, "action_scale": np.array([1.0, 0.0, 1.0])})
+    with pytest.raises(InvalidParameterError, match="action_scale"):
+        c_step.CompiledStep(system.manifold, layer.level, layer.discretisation, bad)
+
+
+@needs_cc
+def test_a_basis_too_far_to_follow_is_rebuilt_in_c_and_reported(arm_step):
+    system, step = arm_step
+    q, alpha, u = system.q0.copy(), np.zeros(3), np.zeros(3)
+    step.reset(_pointer(q), None, None, None, None)
+    step.view("N_prev")[:] = np.random.default_rng(0).normal(size=step.view("N_prev").size)
+    code = step.step(_pointer(alpha), _pointer(q), None, None, None, None, _pointer(u))
+    assert code & c_step.WARN_BASIS_RESET and step.diagnostics.basis_resets == 1
+    m = system.manifold
+    N = step.view("N_prev").reshape(m.tangent_dim, m.nz).T
+    J = step.view("J_z").reshape(m.nz, m.n_rows).T
+    np.testing.assert_allclose(N.T @ N, np.eye(m.tangent_dim), atol=1e-12)
+    np.testing.assert_allclose(J @ N, 0.0, atol=1e-10)
+
+
+def test_a_system_file_without_layer_options_is_refused(tmp_path, capsys):
+    path = tmp_path / "bare.py"
+    path.write_text(ARM.read_text().replace("layer_options =", "unused_options ="))
+    assert main(["codegen", str(path), "--controller", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err
+    assert "bare.py" in error and "layer_options" in error
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_unknown_level_is_named_with_its_file(tmp_path):
+    path = tmp_path / "jerk.py"
+    path.write_text(ARM.read_text() + '\nlayer_options = {"dt": 0.01, "level": "jerk"}\n')
+    with pytest.raises(SystemFileError, match=r"jerk\.py.*level must be one of"):
+        c_step.write_controller(load_system(path), tmp_path / "out")
+
+
+@pytest.mark.parametrize("name", ["1arm", "arm-7", "int", "bras_\u00e9", "_hidden", ""])
+def test_a_name_that_is_not_a_c_identifier_is_refused(tmp_path, capsys, name):
+    assert main(["codegen", str(ARM), "--controller", str(tmp_path / "out"), "--name", name]) == 2
+    assert "C identifier" in capsys.readouterr().err
+    with pytest.raises(UnsafePathError):
+        c_step.write_controller(load_system(ARM), tmp_path / "out", name)
+
+
+def test_qp_mode_is_refused_with_the_reason(tmp_path):
+    path = tmp_path / "qp.py"
+    path.write_text(ARM.read_text() + '\nlayer_options = {"dt": 0.01, "mode": "qp"}\n')
+    with pytest.raises(InvalidParameterError, match="QP projection stays in Python"):
+        c_step.write_controller(load_system(path), tmp_path / "out")
+
+
+def test_every_function_and_return_code_is_documented(tmp_path):
+    folder = tmp_path / "doc"
+    c_step.write_controller(load_system(ARM), folder, "arm")
+    header = (folder / "arm_controller.h").read_text()
+    prototypes = re.findall(r"\n((?:int|unsigned long|long|void\*|double\*) arm_\w+\()", header)
+    assert len(prototypes) >= 7
+    for prototype in prototypes:
+        before = header[:header.index(prototype)].rstrip()
+        assert before.endswith("*/"), f"{prototype} has no doc comment"
+    guide = (ROOT / "docs" / "c_api.md").read_text()
+    for code in re.findall(r"#define arm_((?:WARN|ERR)_\w+)", header):
+        assert f"NAME_{code}" in guide, f"docs/c_api.md does not explain NAME_{code}"
+
+
+@needs_cc
+def test_two_controllers_link_into_one_program(tmp_path):
+    folder = tmp_path / "both"
+    c_step.write_controller(load_system(ARM), folder, "left")
+    c_step.write_controller(load_system(_system_file(tmp_path, "acceleration")), folder, "right")
+    (folder / "both.c").write_text(
+        '#include "left_controller.h"\n#include "right_controller.h"\n'
+        "static left_workspace a;\nstatic right_workspace b;\n"
+        "int main(void) {\n  return left_init(&a, left_q0, left_dq0, left_x0, left_p0) < 0 ||\n"
+        "         right_init(&b, right_q0, right_dq0, right_x0, right_p0) < 0;\n}\n")
+    sources = [str(p.name) for p in sorted(folder.glob("*_*.c"))]
+    subprocess.run(["cc", "-O1", "-Wall", "-Wextra", "-Werror", "-o", "both", "both.c", *sources, "-lm"], cwd=folder,
+                   check=True, capture_output=True, text=True)
+    assert subprocess.run([str(folder / "both")]).returncode == 0
