@@ -135,20 +135,23 @@ def measure(env_id, steps, seed=0):
 
 
 def cold_map(wrapped, steps):
-    """The compiled map's time right after a task step (caches taken by the simulator) and at once again."""
+    """The compiled step's time (one foreign call: the C controller's step, map included) right after a
+    task step, caches taken by the simulator, and at once again from the same staged state."""
     layer = wrapped.layer
     clock = time.perf_counter_ns
     cold, warm = [], []
+    ptr = layer._pointers
     for _ in range(steps):
         _, _, terminated, truncated, _ = wrapped.step(wrapped.action_space.sample())
         if terminated or truncated:
             wrapped.reset()
             continue
+        args = (ptr["alpha"], ptr["q"], ptr["dq"], ptr["x"], ptr["dx"], ptr["p"], ptr["command"])
         t0 = clock()
-        layer._map.trigger()
+        layer._c.step(*args)
         cold.append(clock() - t0)
         t0 = clock()
-        layer._map.trigger()
+        layer._c.step(*args)
         warm.append(clock() - t0)
     return {"cold": stats(np.array(cold) / 1e3), "warm": stats(np.array(warm) / 1e3)}
 

@@ -411,26 +411,23 @@ def real_reference(checkout: Path, steps: int, seed: int = 1) -> dict:
 
 
 def breakdown(layer, q, p, number=2000):
-    """Median per-call cost of each line of ``command`` (microseconds), on a fixed state."""
+    """Median per-call cost of each part of ``command`` (microseconds), on a fixed state: the compiled
+    step (one foreign call into templates/controller.c) and the Python around it."""
     a = np.full(layer.action_dim, 0.1)
     dq = np.zeros(layer.nq) if layer.level == "acceleration" else None
     # A reset first: the layer's memory (slack, basis, last viability) is the trajectory's end, not this state's.
     layer.reset(q, dq, None, p)
     layer.command(a, q, dq, None, None, p)
-    u = layer._u
-    nq = layer.nq
+    ptr = layer._pointers
+    pointers = layer._state_pointers(q, dq, None, None, p)
     parts = {
         "command (total)": lambda: layer.command(a, q, dq, None, None, p),
-        "map trigger (compiled C)": layer._map.trigger,
-        "_copy_state": lambda: layer._copy_state(q, dq, None, None, p),
-        "action checks + scaling": lambda: (np.multiply(np.asarray(a, dtype=float).reshape(layer.action_dim),
-                                                        layer.action_scale, out=layer._alpha),
-                                            np.isfinite(layer._alpha).all()),
-        "finiteness of u": lambda: np.isfinite(u).all(),
-        "diagnostics": lambda: layer.diagnostics.update(smallest_pivot=layer.outputs["smallest_pivot"][0],
-                                                        rank_deficient=bool(layer.outputs["smallest_pivot"][0] < 1e-4)),
-        "copy basis N": lambda: layer._N_prev.__setitem__(slice(None), layer.outputs["N"]),
-        "slack update + copy out": lambda: (u[:nq].copy(), layer._s.__iadd__(layer.dt * u[nq:])),
+        "C step (foreign call)": lambda: layer._c.step(ptr["alpha"], *pointers, ptr["command"]),
+        "action check + staging": lambda: layer._alpha.__setitem__(slice(None), np.asarray(a, dtype=float).reshape(
+            layer.action_dim)),
+        "state staging": lambda: layer._stage_state(q, dq, None, None, p),
+        "offsets copy": lambda: layer._c_offsets.__setitem__(slice(None), layer.manifold.offsets),
+        "copy out": lambda: layer._command.copy(),
     }
     return {name: percall(fn, number)["median_us"] for name, fn in parts.items()}
 

@@ -39,6 +39,17 @@ START_TOLERANCE = 1e-9  # a start this close to a bound counts as on it (round-o
 SLACK_LIMIT = 1e3
 
 
+def _stage(value, target: np.ndarray, name: str) -> None:
+    """Copy ``value`` into ``target`` (a fast path for an array of the right shape); a wrong size is a StateError."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != target.shape:
+        if arr.size != target.size:
+            raise (ActionError if name == "action" else StateError)(
+                f"{name} must have {target.size} elements, got shape {arr.shape}")
+        arr = arr.reshape(target.shape)
+    target[...] = arr
+
+
 def _limit(value, n: int, name: str) -> np.ndarray:
     if value is None:
         return np.full(n, np.inf)
@@ -362,7 +373,7 @@ class SafetyLayer:
 
     def _compiled_command(self, a: np.ndarray, q, dq, x, dx, p) -> np.ndarray:
         """One call of the compiled step; the action and the state staged in arrays bound once."""
-        self._alpha[:] = a.reshape(self.action_dim)
+        _stage(a, self._alpha, "action")
         self._stage_state(q, dq, x, dx, p)
         self._c_offsets[:] = self.manifold.offsets  # an online noise estimate re-tightens in place
         ptr = self._pointers
@@ -375,13 +386,12 @@ class SafetyLayer:
         return self._command.copy()
 
     def _stage_state(self, q, dq, x, dx, p) -> None:
-        for name, value, target in (("q", q, self._q), ("dq", dq, self._dq), ("x", x, self._x),
-                                    ("dx", dx, self._dx), ("p", p, self._p)):
+        if q is None:
+            raise StateError(f"q is required at the {self.level} level")
+        _stage(q, self._q, "q")
+        for name, value, target in (("dq", dq, self._dq), ("x", x, self._x), ("dx", dx, self._dx), ("p", p, self._p)):
             if value is not None:
-                arr = np.asarray(value, dtype=float)
-                if arr.size != target.size:
-                    raise StateError(f"{name} must have {target.size} elements, got shape {arr.shape}")
-                target[:] = arr.reshape(target.size)
+                _stage(value, target, name)
 
     def _state_pointers(self, q, dq, x, dx, p) -> tuple:
         """The staged arrays' addresses, NULL (None) for an input not given: the step keeps its last value."""
