@@ -102,8 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--dry-run", action="store_true", help="print the grid and what would run, train nothing")
     w.add_argument("--no-plot", action="store_true", help="do not draw SWEEP_DIR/plots when the sweep ends")
     w.add_argument("--export", type=Path, default=None, metavar="DIR",
-                   help="then copy the small outputs (each run's metrics.csv, summary.json, config.json; "
-                        "sweep.json; plots/) to DIR, e.g. results/<name>")
+                   help="copy the small outputs (each run's metrics.csv, summary.json, config.json, as the run "
+                        "completes; sweep.json; at the end plots/) to DIR, e.g. results/<name>")
 
     d = sub.add_parser("demo", help="train ROSCOM-PPO and ATACOM-PPO on the circle and compare them")
     d.add_argument("--total-steps", type=int, default=DEMO_TOTAL_STEPS,
@@ -220,7 +220,8 @@ def _sweep(args, parser: argparse.ArgumentParser) -> int:
         print(f"{len(plan)} runs -> {sweep_dir}; comparisons: {spec.comparisons}")
         return 0
     try:
-        result = run_sweep(spec, sweep_dir, backend=args.backend, workers=args.workers, address=args.address)
+        result = run_sweep(spec, sweep_dir, backend=args.backend, workers=args.workers, address=args.address,
+                           export=args.export)
     except SweepInterrupted as exc:
         print(f"roscom: sweep interrupted ({signal.Signals(exc.signum).name}); the stopped runs keep their "
               f"checkpoints: run the same command again to resume them", file=sys.stderr)

@@ -75,12 +75,14 @@ def plan_sweep(spec: SweepSpec, sweep_dir: str | Path) -> list[tuple[RunSpec, st
 
 def run_sweep(spec: SweepSpec | str | Path | Sequence[str | Path], sweep_dir: str | Path | None = None, *,
               backend: str = "local", workers: int | None = None, address: str | None = None,
-              log: Callable[[str], None] | None = log_stdout) -> SweepResult:
+              log: Callable[[str], None] | None = log_stdout, export: str | Path | None = None) -> SweepResult:
     """Run every run of the grid that has not completed; write ``sweep.json``; return the record.
 
     ``backend``: ``"local"`` (a process pool of ``workers`` processes, default ``os.cpu_count()``)
     or ``"ray"`` (Ray tasks of one CPU each; ``address`` joins a running cluster, e.g. ``"auto"``,
-    None starts a local Ray with ``num_cpus=workers``). A failed run is recorded and the others go
+    None starts a local Ray with ``num_cpus=workers``). ``export``: a folder that receives each run's
+    small files (:data:`~.sweep_record.EXPORT_FILES`) and ``sweep.json`` as soon as the run completes, so that
+    a long sweep's finished runs can be committed while it goes on. A failed run is recorded and the others go
     on; Ctrl-C or SIGTERM stops the running runs gracefully (each keeps its checkpoint), records
     them as interrupted and raises :class:`~.backends.SweepInterrupted`.
     """
@@ -101,7 +103,7 @@ def run_sweep(spec: SweepSpec | str | Path | Sequence[str | Path], sweep_dir: st
                   key=lambda item: (spec.tasks.index(item[0].env), spec.seeds.index(item[0].seed)))
     workers = workers or os.cpu_count() or 1
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    book = SweepBook(spec, sweep_dir, backend, workers)
+    book = SweepBook(spec, sweep_dir, backend, workers, export)
     for run, state in plan:
         if state == "completed":
             book.by_key[run.key].update({**run_outcome(run.run_dir(sweep_dir), "skipped")})

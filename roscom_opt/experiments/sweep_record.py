@@ -8,6 +8,7 @@ printed, and exported.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -26,9 +27,11 @@ def _now() -> str:
 class SweepBook:
     """The sweep's record, ``sweep.json``, rewritten after every change."""
 
-    def __init__(self, spec: SweepSpec, sweep_dir: Path, backend: str, workers: int):
+    def __init__(self, spec: SweepSpec, sweep_dir: Path, backend: str, workers: int, export: Path | None = None):
         self.spec = spec
         self.sweep_dir = sweep_dir
+        #: Where each finished run's small files are copied as it completes (``export_run``), if anywhere.
+        self.export = Path(export) if export is not None else None
         self.started = time.perf_counter()
         self.wall_started = time.time() - 1.0
         self.data: dict[str, Any] = {
@@ -48,6 +51,9 @@ class SweepBook:
     def update(self, key: str, **values) -> None:
         self.by_key[key].update(values)
         self.write()
+        if self.export is not None and values.get("status") == "completed":
+            export_run(self.sweep_dir, self.by_key[key]["run_dir"], self.export)
+            shutil.copy2(self.sweep_dir / SWEEP_FILE, self.export / SWEEP_FILE)
 
     def write(self, finished: bool = False) -> Path:
         counts: dict[str, int] = {}
@@ -95,22 +101,27 @@ def read_sweep(sweep_dir: str | Path) -> dict[str, Any]:
 EXPORT_FILES = ("metrics.csv", "summary.json", "config.json")
 
 
+def export_run(sweep_dir: str | Path, run_dir: str, dest: str | Path, files: Sequence[str] = EXPORT_FILES) -> list[Path]:
+    """Copy one run's ``files`` (``run_dir`` relative to the sweep folder) to the same place under ``dest``."""
+    written = []
+    for name in files:
+        source = Path(sweep_dir) / run_dir / name
+        if source.is_file():
+            target = Path(dest) / run_dir / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target)
+            written.append(target)
+    return written
+
+
 def export_sweep(sweep_dir: str | Path, dest: str | Path, files: Sequence[str] = EXPORT_FILES) -> list[Path]:
     """Copy the small outputs of a sweep to ``dest``: each run's ``files`` (no model or checkpoint),
     ``sweep.json``, and ``plots/`` (PNGs and the final tables) if drawn. Returns the files written."""
-    import shutil
-
     sweep_dir, dest = Path(sweep_dir), Path(dest)
     record = read_sweep(sweep_dir)
     written = []
     for run in record["runs"]:
-        for name in files:
-            source = sweep_dir / run["run_dir"] / name
-            if source.is_file():
-                target = dest / run["run_dir"] / name
-                target.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(source, target)
-                written.append(target)
+        written += export_run(sweep_dir, run["run_dir"], dest, files)
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy2(sweep_dir / SWEEP_FILE, dest / SWEEP_FILE)
     written.append(dest / SWEEP_FILE)
@@ -124,4 +135,4 @@ def export_sweep(sweep_dir: str | Path, dest: str | Path, files: Sequence[str] =
     return written
 
 
-__all__ = ["EXPORT_FILES", "SWEEP_FILE", "SweepBook", "export_sweep", "format_sweep", "read_sweep", "run_outcome"]
+__all__ = ["EXPORT_FILES", "SWEEP_FILE", "SweepBook", "export_run", "export_sweep", "format_sweep", "read_sweep", "run_outcome"]
