@@ -1,41 +1,42 @@
-"""How the layer's cost and the generated C's compile time grow with joints and with constraint rows.
+"""How the layer's cost, the generated C's compile time and its peak memory grow with joints and rows.
 
 Two families of :func:`_common.chain_manifold` (a generated spatial chain, half-space rows on its
 frames, a strictly feasible home pose): ``joints`` 2..50 with 4 rows, and ``rows`` 1..100 on 7
-joints. For each size:
+joints. Every size is built with ``map_form=--form`` (default ``auto``: ``ConstraintManifold``
+picks unrolled SX or compact MX linear algebra by size, ``docs/architecture.md`` item 11). For each:
 
-- ``instructions``: the velocity map's CasADi instruction count, the machine-independent cost;
+- ``instructions``: the discrete velocity map's CasADi instruction count in its form (an MX
+  Function counts its nodes, a call of a loop-form step as one: not comparable across forms);
+  ``unrolled_size``: the multiply-adds of its dense linear algebra that decide ``auto``;
 - ``interpreted``: ``SafetyLayer.command`` and the bare map evaluation on CasADi's interpreted
-  Functions (``compiled=False``), which execute the same instruction list (every size);
-- ``compiled``: the same on the generated C, for sizes whose velocity map has at most
-  ``--max-compile-instructions`` instructions (default 60000: up to 20 rows on 7 joints): the
-  map is straight-line code and gcc -O2 time grows faster than linearly with it (50 rows on 7
-  joints, 301k instructions, ran over four minutes and took 13 GB before it was stopped), so
-  larger sizes are not compiled;
-- ``compile_s``: ``roscom_opt.codegen.compile_functions(manifold.functions, directory=fresh)``
-  (all seven Functions), split into C generation and compilation, with the C size.
+  Functions (``compiled=False``);
+- ``compile``: from a cold start in a fresh folder, the Functions a velocity-level discrete
+  ``SafetyLayer`` compiles (``LAYER_FUNCTIONS``): C generation, then the compiler exactly as
+  ``roscom_opt.codegen.compile_shared`` runs it (``-O2 -fPIC -shared``), its wall time and its peak
+  resident memory (``ru_maxrss`` of the compiler's process tree, from ``os.wait4``);
+- ``compiled_map``: the bare compiled map, bound once (``fastcall.BoundFunction``) and triggered on
+  the home pose;
+- ``other_form``: for sizes whose ``unrolled_size`` is at most ``--compare-max`` (default 40000, the
+  unrolled form's compile stays under about a minute), the other form too, compiled the same way,
+  its map timed interleaved with this one's: ``ratio`` is its median over this form's. This is
+  the measurement that sets ``manifold.AUTO_UNROLLED_MAX``.
 
 Cost model of one velocity-map evaluation, ``m`` rows (all slack rows here), ``n`` joints,
 ``k = n`` tangent directions, ``nz = n + m``: ``J J^T`` O(m^2 n); two Cholesky factorisations of
 it O(m^3) (the undamped one only for its smallest pivot); solves for the correction and for
-``J^+ J N_prev`` O(m^2 k + m nz k); four Newton-Schulz polar iterations O(nz k^2) each. With a
-fixed small ``m`` the polar term makes it O(n^3) in joints; with fixed ``n`` the Cholesky makes
-it O(m^3) in rows. The fitted log-log slopes over the largest sizes are printed: of the
-instruction count (the cost model, exact) and of the measured times, which also carry the
-machine's load and, past about 500k instructions, the interpreter's instruction list falling out
-of cache (its ns per instruction grows; see the table).
+``J^+ J N_prev`` O(m^2 k + m nz k); four Newton-Schulz polar iterations O(nz k^2) each. The
+unrolled form is that many instructions of straight-line code; the compact form is loops.
 
-    python benchmarks/scaling.py [--quick] [--max-compile-instructions 60000] [--out ...]
+    python benchmarks/scaling.py [--quick] [--form auto|unrolled|compact] [--compare-max 40000] [--out ...]
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
-import timeit
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -43,12 +44,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
 import roscom_opt as ro  # noqa: E402
-from _common import RESULTS, chain_manifold, parser, stats, write_json  # noqa: E402
+from _common import RESULTS, chain_manifold, interleaved, parser, stats, write_json  # noqa: E402
 from roscom_opt import codegen  # noqa: E402
+from roscom_opt.fastcall import BoundFunction  # noqa: E402
+from roscom_opt.manifold import MAP_FORMS, unrolled_size  # noqa: E402
+from roscom_opt.tangent import null_space_svd  # noqa: E402
 
 JOINTS = (2, 3, 5, 7, 10, 15, 20, 30, 40, 50)
 ROWS = (1, 2, 5, 10, 20, 35, 50, 70, 100)
 FIXED_ROWS, FIXED_JOINTS = 4, 7
+# What SafetyLayer._select_functions compiles for a velocity-level layer with the discrete map.
+LAYER_FUNCTIONS = ("discrete_velocity_map", "manifold_jacobian", "constraint_rows")
+DT, V_MAX = 0.01, 1.5
 
 
 def time_layer(layer, q0, budget_s, max_steps, seed=0):
@@ -73,46 +80,76 @@ def time_layer(layer, q0, budget_s, max_steps, seed=0):
     return stats(np.array(cmd) / 1e3), stats(np.array(trig) / 1e3)
 
 
-def compile_timed(m, cache_root: Path):
-    """Generate + compile ``m.functions`` in a fresh folder (timed); seed the layer's cache with the result."""
-    fresh = Path(tempfile.mkdtemp(prefix="roscom_scaling_"))
-    try:
-        t0 = time.perf_counter()
-        source = codegen.generate(m.functions.values(), fresh / "gen_only")
-        gen_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        codegen.compile_functions(m.functions, directory=fresh / "build")
-        total_s = time.perf_counter() - t0
-        size = source.stat().st_size
-        # The layer's compile_functions caches by the source hash: put the library where it looks.
-        digest = hashlib.sha256((fresh / "build" / "roscom_manifold.c").read_bytes()).hexdigest()[:16]
-        (cache_root / digest).mkdir(parents=True, exist_ok=True)
-        shutil.copy(fresh / "build" / "roscom_manifold.so", cache_root / digest / "roscom_manifold.so")
-    finally:
-        shutil.rmtree(fresh, ignore_errors=True)
-    return {"generate_s": gen_s, "compile_functions_s": total_s, "gcc_s": max(total_s - gen_s, 0.0),
-            "c_bytes": size}
-
-
-def one_size(n, rows, args, cache_root):
+def compile_measured(m, directory: Path):
+    """Generate and compile the layer's Functions in ``directory``; times, the compiler's peak memory, the map."""
+    fns = {name: m.functions[name] for name in LAYER_FUNCTIONS}
     t0 = time.perf_counter()
-    m, q0 = chain_manifold(n, rows)
+    source = codegen.generate(fns.values(), directory)
+    gen_s = time.perf_counter() - t0
+    library = directory / "roscom_manifold.so"
+    cmd = [codegen.find_compiler(), *codegen.CFLAGS, str(source), "-o", str(library), "-lm"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd)
+    _, status, usage = os.wait4(proc.pid, 0)
+    gcc_s = time.perf_counter() - t0
+    if status != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed with status {status}")
+    loaded = codegen.load(library, [LAYER_FUNCTIONS[0]])[LAYER_FUNCTIONS[0]]
+    # ru_maxrss is in kB on Linux; wait4 reports the compiler's process tree (driver, cc1, as).
+    return {"generate_s": gen_s, "gcc_s": gcc_s, "compile_functions_s": gen_s + gcc_s,
+            "gcc_peak_mb": usage.ru_maxrss / 1024, "c_bytes": source.stat().st_size}, loaded
+
+
+def map_inputs(m, q0, fn, seed=0):
+    """The discrete velocity map's inputs at the home pose: its slack, an SVD basis, a random action."""
+    rng = np.random.default_rng(seed)
+    s = m.slack_for(q0)
+    J = np.array(m.functions["manifold_jacobian"](q0, s, np.zeros(m.nx), np.zeros(m.np), m.offsets)[0])
+    values = {"q": q0, "s": s, "r": m.offsets, "N_prev": null_space_svd(J, m.tangent_dim).ravel(order="F"),
+              "alpha": rng.uniform(-1, 1, m.tangent_dim), "K_c": [1.0], "v_max": np.full(m.nq, V_MAX),
+              "dt": [DT], "predicted_prev": np.zeros(m.n_rows)}
+    return {fn.name_in(i): np.ascontiguousarray(values.get(fn.name_in(i), np.zeros(fn.nnz_in(i))), dtype=float)
+            for i in range(fn.n_in())}
+
+
+def one_size(n, rows, args):
+    t0 = time.perf_counter()
+    cs, q0 = chain_manifold(n, rows)
+    m = ro.ConstraintManifold(cs.constraint_set, 0.99, "none", map_form=args.form)
     fns = m.functions
     build_s = time.perf_counter() - t0
-    instr = fns["velocity_map"].n_instructions()
-    entry = {"joints": n, "rows": m.n_rows, "tangent_dim": m.tangent_dim, "instructions": instr,
-             "build_s": build_s}
-    layer = ro.SafetyLayer(m, 0.01, compiled=False, velocity_limit=1.5)
+    instr = fns[LAYER_FUNCTIONS[0]].n_instructions()
+    size = unrolled_size(m.n_rows, m.nz, m.tangent_dim)
+    entry = {"joints": n, "rows": m.n_rows, "tangent_dim": m.tangent_dim, "form": m.resolved_map_form,
+             "instructions": instr, "unrolled_size": size, "build_s": build_s}
+    layer = ro.SafetyLayer(m, DT, compiled=False, velocity_limit=V_MAX)
     entry["interpreted_command"], entry["interpreted_map"] = time_layer(layer, q0, args.budget, args.steps)
     entry["interpreted_ns_per_instruction"] = entry["interpreted_map"]["median_us"] * 1e3 / instr
-    if instr <= args.max_compile_instructions:
-        entry["compile"] = compile_timed(m, cache_root)
-        t0 = time.perf_counter()
-        layer = ro.SafetyLayer(m, 0.01, compiled=True, velocity_limit=1.5)
-        entry["compiled_layer_setup_s"] = time.perf_counter() - t0
-        assert layer.compiled
-        entry["compiled_command"], entry["compiled_map"] = time_layer(layer, q0, args.budget, args.steps)
+    root = Path(tempfile.mkdtemp(prefix="roscom_scaling_"))
+    try:
+        entry["compile"], compiled = compile_measured(m, root / "this")
+        bound = {"this": BoundFunction(compiled, map_inputs(m, q0, compiled))}
+        if size <= args.compare_max:
+            other = "compact" if m.resolved_map_form == "unrolled" else "unrolled"
+            mo = ro.ConstraintManifold(cs.constraint_set, 0.99, "none", map_form=other)
+            entry["other_form"] = {"form": other}
+            entry["other_form"]["compile"], compiled_o = compile_measured(mo, root / "other")
+            bound["other"] = BoundFunction(compiled_o, map_inputs(mo, q0, compiled_o))
+            for b in bound.values():
+                b.trigger()
+            entry["other_form"]["max_abs_difference_u"] = float(np.max(np.abs(bound["other"].out["u"]
+                                                                              - bound["this"].out["u"])))
+        for b in bound.values():
+            for _ in range(50):
+                b.trigger()
+        times = interleaved({k: b.trigger for k, b in bound.items()}, args.map_calls)
+        entry["compiled_map"] = stats(times["this"])
         entry["compiled_ns_per_instruction"] = entry["compiled_map"]["median_us"] * 1e3 / instr
+        if "other" in times:
+            entry["other_form"]["compiled_map"] = stats(times["other"])
+            entry["other_form"]["ratio"] = float(np.median(times["other"]) / np.median(times["this"]))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
     return entry
 
 
@@ -133,32 +170,29 @@ def plot(results, path: Path):
         x = [e[xkey] for e in es]
         ax.loglog(x, [e["interpreted_command"]["median_us"] for e in es], "o-", label="command, interpreted")
         ax.loglog(x, [e["interpreted_map"]["median_us"] for e in es], "s--", label="map only, interpreted")
-        xc = [e[xkey] for e in es if "compiled_command" in e]
-        if xc:
-            ax.loglog(xc, [e["compiled_command"]["median_us"] for e in es if "compiled_command" in e], "o-",
-                      label="command, compiled C")
-            ax.loglog(xc, [e["compiled_map"]["median_us"] for e in es if "compiled_map" in e], "s--",
-                      label="map only, compiled C")
-        ax2 = ax.twinx()
-        ax2.loglog(x, [e["instructions"] for e in es], ":", color="grey", label="instructions (right)")
-        ax2.set_ylabel("velocity-map instructions (dotted)")
-        for a in (ax, ax2):
-            a.xaxis.set_major_formatter(ScalarFormatter())
-            a.xaxis.set_minor_formatter(NullFormatter())
+        ax.loglog(x, [e["compiled_map"]["median_us"] for e in es], "s-", label="map only, compiled C")
+        xo = [e[xkey] for e in es if "other_form" in e]
+        if xo:
+            ax.loglog(xo, [e["other_form"]["compiled_map"]["median_us"] for e in es if "other_form" in e], "x:",
+                      label="map only, compiled C, the other form")
+        for e in es:
+            ax.annotate(e["form"][0], (e[xkey], e["compiled_map"]["median_us"]), fontsize=7)
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xticks(x)
         ax.set_xlabel(xlabel)
-        ax.set_ylabel("median us per step")
+        ax.set_ylabel("median us per step (u: unrolled, c: compact)")
         ax.set_title(f"cost vs {family}")
         ax.legend(fontsize=7, loc="upper left")
     ax = axes[2]
-    pts = [(e["instructions"], e["compile"]) for fam in ("joints", "rows") for e in results[fam] if "compile" in e]
-    if pts:
-        pts.sort(key=lambda p: p[0])
-        ax.loglog([p[0] for p in pts], [p[1]["compile_functions_s"] for p in pts], "o-", label="compile_functions (gcc -O2)")
-        ax.loglog([p[0] for p in pts], [p[1]["generate_s"] for p in pts], "s--", label="C generation only")
-    ax.set_xlabel("velocity-map instructions")
-    ax.set_ylabel("seconds")
-    ax.set_title("generated C: compile time vs size")
+    for family, marker in (("joints", "o"), ("rows", "s")):
+        es = results[family]
+        x = [e[family] for e in es]
+        ax.semilogy(x, [e["compile"]["compile_functions_s"] for e in es], marker + "-", label=f"compile s vs {family}")
+        ax.semilogy(x, [e["compile"]["gcc_peak_mb"] / 1e3 for e in es], marker + "--", label=f"gcc peak GB vs {family}")
+    ax.axhline(30, color="grey", lw=0.5)
+    ax.set_xlabel("joints (4 rows) or rows (7 joints)")
+    ax.set_title("cold compile of the layer's Functions (gcc -O2)")
     ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -169,59 +203,44 @@ def plot(results, path: Path):
 def main(argv=None):
     ap = parser(__doc__, 2000)
     ap.add_argument("--budget", type=float, default=1.5, help="seconds of timing per size and path")
-    ap.add_argument("--max-compile-instructions", type=int, default=60000)
+    ap.add_argument("--form", choices=MAP_FORMS, default="auto")
+    ap.add_argument("--compare-max", type=int, default=40000,
+                    help="time the other form too where unrolled_size is at most this")
+    ap.add_argument("--map-calls", type=int, default=3000, help="interleaved calls of each compiled map")
     ap.add_argument("--joints", default=",".join(map(str, JOINTS)))
     ap.add_argument("--rows", default=",".join(map(str, ROWS)))
     ap.add_argument("--plot", type=Path, default=None, help="PNG (default results/benchmarks/scaling.png)")
     args = ap.parse_args(argv)
     if args.quick:
-        args.joints, args.rows, args.budget, args.steps = "2,3", "1,2", 0.2, 200
-        args.max_compile_instructions = min(args.max_compile_instructions, 1500)  # compiles the 2-joint chain only
-    cache_root = Path(tempfile.mkdtemp(prefix="roscom_scaling_cache_"))
-    old_cache = os.environ.get("ROSCOM_CACHE_DIR")
-    os.environ["ROSCOM_CACHE_DIR"] = str(cache_root)
-    results = {"fixed_rows": FIXED_ROWS, "fixed_joints": FIXED_JOINTS,
-               "max_compile_instructions": args.max_compile_instructions, "joints": [], "rows": []}
-    try:
-        for family, sizes in (("joints", args.joints), ("rows", args.rows)):
-            print(f"--- vs {family} ---")
-            print(f"{'n':>4} {'rows':>4} {'instr':>9} {'interp cmd us':>14} {'interp map us':>14} {'ns/instr':>8} "
-                  f"{'C cmd us':>9} {'C map us':>9} {'ns/instr':>8} {'compile s':>10} {'C kB':>8}")
-            for size in [int(s) for s in sizes.split(",") if s]:
-                n, rows = (size, FIXED_ROWS) if family == "joints" else (FIXED_JOINTS, size)
-                e = one_size(n, rows, args, cache_root)
-                results[family].append(e)
-                c = e.get("compile")
-                print(f"{n:4d} {rows:4d} {e['instructions']:9d} {e['interpreted_command']['median_us']:14.1f} "
-                      f"{e['interpreted_map']['median_us']:14.1f} {e['interpreted_ns_per_instruction']:8.2f} "
-                      f"{e['compiled_command']['median_us'] if c else float('nan'):9.1f} "
-                      f"{e['compiled_map']['median_us'] if c else float('nan'):9.2f} "
-                      f"{e['compiled_ns_per_instruction'] if c else float('nan'):8.2f} "
-                      f"{c['compile_functions_s'] if c else float('nan'):10.1f} {c['c_bytes'] / 1e3 if c else float('nan'):8.0f}",
-                      flush=True)
-    finally:
-        if old_cache is None:
-            os.environ.pop("ROSCOM_CACHE_DIR", None)
-        else:
-            os.environ["ROSCOM_CACHE_DIR"] = old_cache
-        shutil.rmtree(cache_root, ignore_errors=True)
+        args.joints, args.rows, args.budget, args.steps, args.map_calls = "2,3", "1,2", 0.2, 200, 200
+        args.compare_max = min(args.compare_max, 2000)
+    results = {"fixed_rows": FIXED_ROWS, "fixed_joints": FIXED_JOINTS, "form": args.form,
+               "layer_functions": list(LAYER_FUNCTIONS), "compare_max": args.compare_max, "joints": [], "rows": []}
+    for family, sizes in (("joints", args.joints), ("rows", args.rows)):
+        print(f"--- vs {family} ---")
+        print(f"{'n':>4} {'rows':>4} {'form':>8} {'instr':>8} {'la size':>9} {'interp cmd us':>13} "
+              f"{'interp map us':>13} {'C map us':>9} {'gen s':>6} {'gcc s':>6} {'gcc MB':>7} {'C kB':>6} "
+              f"{'other: gcc s':>12} {'MB':>6} {'map/this':>8}")
+        for size in [int(v) for v in sizes.split(",") if v]:
+            n, rows = (size, FIXED_ROWS) if family == "joints" else (FIXED_JOINTS, size)
+            e = one_size(n, rows, args)
+            results[family].append(e)
+            c, o = e["compile"], e.get("other_form")
+            other = (f"{o['compile']['gcc_s']:12.1f} {o['compile']['gcc_peak_mb']:6.0f} {o['ratio']:8.2f}" if o
+                     else f"{'':>12} {'':>6} {'':>8}")
+            print(f"{n:4d} {rows:4d} {e['form']:>8} {e['instructions']:8d} {e['unrolled_size']:9d} "
+                  f"{e['interpreted_command']['median_us']:13.1f} {e['interpreted_map']['median_us']:13.1f} "
+                  f"{e['compiled_map']['median_us']:9.2f} {c['generate_s']:6.2f} {c['gcc_s']:6.1f} "
+                  f"{c['gcc_peak_mb']:7.0f} {c['c_bytes'] / 1e3:6.0f} {other}", flush=True)
     fits = {}
-    for family, key in (("joints", "joints"), ("rows", "rows")):
+    for family in ("joints", "rows"):
         es = results[family]
-        x = [e[key] for e in es]
-        fits[family] = {"instructions": slope(x, [e["instructions"] for e in es]),
-                        "interpreted_map": slope(x, [e["interpreted_map"]["median_us"] for e in es])}
-        comp = [e for e in es if "compiled_map" in e]
-        if len(comp) >= 2:
-            fits[family]["compiled_map"] = slope([e[key] for e in comp], [e["compiled_map"]["median_us"] for e in comp])
-    pts = sorted((e["instructions"], e["compile"]["compile_functions_s"]) for f in ("joints", "rows")
-                 for e in results[f] if "compile" in e)
-    if len(pts) >= 2:
-        fits["compile_s_vs_instructions"] = slope([p[0] for p in pts], [p[1] for p in pts])
+        x = [e[family] for e in es]
+        fits[family] = {key: slope(x, [e[key]["median_us"] for e in es]) for key in ("interpreted_map", "compiled_map")}
+        fits[family]["compile_s"] = slope(x, [e["compile"]["compile_functions_s"] for e in es])
     results["loglog_slopes_last4"] = fits
     print("log-log slopes over the largest 4 sizes: " + ", ".join(
-        f"{fam}: " + " ".join(f"{k} {v:.2f}" for k, v in d.items()) if isinstance(d, dict) else f"{fam} {d:.2f}"
-        for fam, d in fits.items()))
+        f"{fam}: " + " ".join(f"{k} {v:.2f}" for k, v in d.items()) for fam, d in fits.items()))
     png = args.plot or (RESULTS / "scaling.png" if args.out is None else args.out.with_suffix(".png"))
     plot(results, png)
     results["plot"] = str(png)

@@ -52,9 +52,8 @@ DISCRETISATIONS = ("discrete", "euler")
 CHORD_ITERATIONS = 5
 
 
-def chord_command(correction: ca.SX, tangent: ca.SX, beta: ca.SX, residual: Callable[[ca.SX], ca.SX],
-                  jacobian: Callable[[ca.SX], ca.SX], pinv: DampedPseudoInverse, sensitivity: ca.SX, nq: int,
-                  lo: ca.SX, hi: ca.SX, iterations: int = CHORD_ITERATIONS) -> ca.SX:
+def chord_command(correction, tangent, beta, residual: Callable, jacobian: Callable, pinv: DampedPseudoInverse,
+                  sensitivity, nq: int, lo, hi, iterations: int = CHORD_ITERATIONS, box_share=box_share_sym):
     """The command ``w + beta * tangent`` after iterations that drive ``residual`` to zero, before its clip.
 
     ``residual(u)`` is the sampled target's residual of the command ``u``, and
@@ -63,31 +62,35 @@ def chord_command(correction: ca.SX, tangent: ca.SX, beta: ca.SX, residual: Call
     current state's factor converges badly where a slack changes sign within the
     step), and reused by the later iterations (chord steps), with the damping of
     ``pinv``. The caller clips the joint part into ``[lo, hi]``, which is exact
-    whenever the box left room.
+    whenever the box left room. SX or MX alike: ``pinv`` and ``box_share`` are of the manifold's form.
     """
     w = correction
     step = pinv.at(jacobian(w + beta * tangent))
     for _ in range(iterations):
         w = w - step.apply(residual(w + beta * tangent)) / sensitivity
-        beta = ca.fmin(beta, box_share_sym(w[:nq], tangent[:nq], lo, hi))
+        beta = ca.fmin(beta, box_share(w[:nq], tangent[:nq], lo, hi))
     return w + beta * tangent
 
 
-def synchronised_slack(s: ca.SX, slack_free: ca.SX, slack) -> ca.SX:
+def on_rows(values, elsewhere, rows: list[int]):
+    """``values`` on the listed rows and ``elsewhere`` on the others (SX or MX, vectors of one length)."""
+    out = type(elsewhere)(elsewhere)
+    if rows:
+        out[rows] = values[rows]
+    return out
+
+
+def synchronised_slack(s, slack_free, slack):
     """Slack that claims no more room than the state has: ``h(s) <= max(-slack_free, 0)``, same sign."""
-    out = []
-    for j in range(s.numel()):
-        room = ca.fmax(-slack_free[j], 0.0)
-        claims_more = slack_free[j] + slack.h(s[j]) > 0
-        sign = ca.if_else(s[j] >= 0, 1.0, -1.0)
-        out.append(ca.if_else(claims_more, sign * slack.inverse_sym(room), s[j]))
-    return ca.vertcat(*out) if out else s
+    if not s.numel():
+        return s
+    room = ca.fmax(-slack_free, 0.0)
+    claims_more = slack_free + slack.h(s) > 0
+    sign = 1.0 - 2.0 * (s < 0)
+    return ca.if_else(claims_more, sign * slack.inverse_sym(room), s)
 
 
-def row_excess(slack_free_next: ca.SX, allowed: ca.SX, equality_residual: ca.SX, slack_mask) -> ca.SX:
+def row_excess(slack_free_next, allowed, equality_residual, slack_rows: list[int]):
     """The largest predicted miss: an inequality row above what it may reach, or an equality off target."""
-    worst = ca.SX(0.0)
-    for i, has_slack in enumerate(slack_mask):
-        miss = slack_free_next[i] - allowed[i] if has_slack else ca.fabs(equality_residual[i])
-        worst = ca.fmax(worst, miss)
-    return worst
+    miss = on_rows(slack_free_next - allowed, ca.fabs(equality_residual), slack_rows)
+    return ca.fmax(0.0, ca.mmax(miss))

@@ -21,10 +21,18 @@ import numpy as np
 from . import risk
 from .errors import ConstraintDefinitionError, InvalidParameterError
 from .noise import Gaussian, NoiseModel
-from .discrete import chord_command, row_excess, synchronised_slack
-from .tangent import DampedPseudoInverse, aligned_basis_sym, box_share_sym
+from . import compact
+from .discrete import chord_command, on_rows, row_excess, synchronised_slack
+from .tangent import POLAR_ITERATIONS, DampedPseudoInverse, aligned_basis_sym, box_share_sym
 
 RISKS = ("var", "cvar", "cantelli", "exact", "none")
+MAP_FORMS = ("auto", "unrolled", "compact")
+AUTO_UNROLLED_MAX = 4000
+
+
+def unrolled_size(n_rows: int, nz: int, k: int) -> int:
+    """Multiply-adds of a velocity map's dense linear algebra: polar iterations, factorisations, solves."""
+    return (POLAR_ITERATIONS + 1) * 2 * nz * k * k + n_rows ** 3 // 2 + 2 * n_rows * nz * k
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,10 @@ class Slack:
     def h(self, s):
         return 0.5 * s * s if self.kind == "square" else ca.exp(self.beta * s)
 
+    def dh(self, s):
+        """``h'(s)``."""
+        return s if self.kind == "square" else self.beta * ca.exp(self.beta * s)
+
     def inverse_sym(self, value):
         """The non-negative slack with ``h(s) = value`` for ``value >= 0`` (exp: floored at 1e-12), symbolic."""
         if self.kind == "square":
@@ -81,13 +93,16 @@ class ConstraintManifold:
     """
 
     def __init__(self, cset, eta: float | Mapping[str, float] = 0.99, risk: str = "cvar",
-                 slack: str = "square", slack_beta: float = 10.0, rank_tol: float = 1e-4):
+                 slack: str = "square", slack_beta: float = 10.0, rank_tol: float = 1e-4, map_form: str = "auto"):
         if len(cset) == 0:
             raise ConstraintDefinitionError("the constraint set is empty")
         if risk not in RISKS:
             raise InvalidParameterError(f"risk must be one of {RISKS}, got {risk!r}")
         if not np.isfinite(rank_tol) or rank_tol <= 0:
             raise InvalidParameterError(f"rank_tol must be finite and > 0, got {rank_tol!r}")
+        if map_form not in MAP_FORMS:
+            raise InvalidParameterError(f"map_form must be one of {MAP_FORMS}, got {map_form!r}")
+        self.map_form = map_form
         self.constraint_set = cset
         self.risk = risk
         self.slack = Slack(slack, slack_beta)
@@ -170,6 +185,13 @@ class ConstraintManifold:
 
     # ----- symbols ---------------------------------------------------------
     @property
+    def resolved_map_form(self) -> str:
+        """``map_form``, with ``"auto"`` decided by the size of the maps' unrolled linear algebra."""
+        if self.map_form != "auto":
+            return self.map_form
+        return "unrolled" if unrolled_size(self.n_rows, self.nz, self.tangent_dim) <= AUTO_UNROLLED_MAX else "compact"
+
+    @property
     def functions(self) -> dict[str, ca.Function]:
         """Named Functions the layer evaluates; :meth:`generate_c` writes exactly these."""
         if self._functions is None:
@@ -186,45 +208,87 @@ class ConstraintManifold:
         index = {name: i for i, name in enumerate(cs.names)}
         # The slack-free rows e (``g - b`` or ``f - target``); c adds h(s) on the slack rows.
         g_rows = ca.vertcat(*[row.sign * exprs[index[row.constraint]] for row in self.rows]) - r
-        slack_rows = self.slack_rows.tolist()
-        slack_mask = [row.has_slack for row in self.rows]
-
-        def h_rows(slack):
-            values = [ca.SX(0.0)] * self.n_rows
-            for j, i in enumerate(slack_rows):
-                values[i] = self.slack.h(slack[j])
-            return ca.vertcat(*values)
-
-        c = g_rows + h_rows(s)
+        c = g_rows + self._h_rows(s)
         z = ca.vertcat(q, s)
         J_z, J_x = ca.jacobian(c, z), ca.jacobian(c, x)
-        # Inner Functions, called on symbols: the same rows evaluated at a predicted or re-synchronised state.
-        e_fn = ca.Function("e", [q, x, p, r], [g_rows])
-        jac_fn = ca.Function("jacobians", [q, s, x, p, r], [J_z, J_x])
-        dx = ca.SX.sym("dx", self.nx)
-        base_in = [q, s, x, p, r]
+        dx, dq, K_c = ca.SX.sym("dx", self.nx), ca.SX.sym("dq", nq), ca.SX.sym("K_c")
+        viability_free = J_z[:, :nq] @ dq + J_x @ dx + K_c * g_rows
+        psi = viability_free + self._h_rows(s)
+        # The user's rows stay SX, exact and sparse, in either form: the maps call these (inlined
+        # when the maps are SX, emitted once and called when they are MX).
+        user = _UserRows(
+            ca.Function("e", [q, x, p, r], [g_rows]),
+            ca.Function("jacobians", [q, s, x, p, r], [J_z, J_x]),
+            ca.Function("drift", [q, s, x, p, r, dq, dx, K_c],
+                        [ca.jacobian(psi, ca.vertcat(q, x)) @ ca.vertcat(dq, dx)]))
         base_names = ["q", "s", "x", "p", "r"]
+        T = ca.SX if self.resolved_map_form == "unrolled" else ca.MX
+        if T is ca.MX:
+            # Wrappers of the same Functions the maps call, so that a library holding several of them
+            # compiles the user's rows once (gcc takes most of its time there on a large chain).
+            q, s, x, p, r, dq, dx, K_c = (ca.MX.sym(n, *shape) for n, shape in (
+                ("q", q.shape), ("s", s.shape), ("x", x.shape), ("p", p.shape), ("r", r.shape),
+                ("dq", dq.shape), ("dx", dx.shape), ("K_c", K_c.shape)))
+            g_rows = user.e(q, x, p, r)
+            c = g_rows + self._h_rows(s)
+            J_z, J_x = user.jacobians(q, s, x, p, r)
+            # J_q and J_x do not depend on s (h(s) enters the rows additively).
+            J_q, J_x_free = (J[:, :nq] if i == 0 else J for i, J in
+                             enumerate(user.jacobians(q, ca.MX.zeros(s.shape), x, p, r)))
+            viability_free = ca.mtimes(J_q, dq) + ca.mtimes(J_x_free, dx) + K_c * g_rows
+        base_in = [q, s, x, p, r]
         fns = {
-            "constraint_values": _function("constraint_values", [q, x, p], [exprs], ["q", "x", "p"], ["values"]),
+            "constraint_values": _function("constraint_values", [cs.q, cs.x, cs.p], [exprs], ["q", "x", "p"],
+                                           ["values"]),
             "manifold_constraint": _function("manifold_constraint", base_in, [c], base_names, ["c"]),
             "manifold_jacobian": _function("manifold_jacobian", base_in, [J_z, J_x], base_names, ["J_z", "J_x"]),
         }
-        N_prev = ca.SX.sym("N_prev", self.nz, self.tangent_dim)
-        alpha = ca.SX.sym("alpha", self.tangent_dim)
-        K_c, K_v, dt = ca.SX.sym("K_c"), ca.SX.sym("K_v"), ca.SX.sym("dt")
-        v_max, a_max = ca.SX.sym("v_max", nq), ca.SX.sym("a_max", nq)
-        dq = ca.SX.sym("dq", nq)
+        fns.update(self._maps(user, T))
+        fns["constraint_rows"] = _function("constraint_rows", [q, x, p, r], [g_rows], ["q", "x", "p", "r"], ["rows"])
+        fns["viability_rows"] = _function(
+            "viability_rows", [q, x, p, r, dq, dx, K_c], [viability_free],
+            ["q", "x", "p", "r", "dq", "dx", "K_c"], ["rows"])
+        return fns
+
+    def _h_rows(self, slack):
+        """``h(s)`` on the slack rows, zero on the others."""
+        values = type(slack).zeros(self.n_rows, 1)
+        if self.n_slack:
+            values[self.slack_rows.tolist()] = self.slack.h(slack)
+        return values
+
+    def _maps(self, user: "_UserRows", T) -> dict[str, ca.Function]:
+        """The five maps, in symbols of type ``T``: SX unrolls their linear algebra, MX keeps it as loops."""
+        if T is ca.SX:
+            Pinv, basis, box = DampedPseudoInverse, aligned_basis_sym, box_share_sym
+        else:
+            Pinv, basis, box = compact.CompactPseudoInverse, compact.aligned_basis, compact.box_share
+        nq, n_rows, n_slack = self.nq, self.n_rows, self.n_slack
+        q, s, x, p, r = (T.sym(n, k) for n, k in (("q", nq), ("s", n_slack), ("x", self.nx), ("p", self.np),
+                                                   ("r", n_rows)))
+        h_rows = self._h_rows
+        slack_rows = self.slack_rows.tolist()
+        g_rows = user.e(q, x, p, r)
+        dx = T.sym("dx", self.nx)
+        base_in = [q, s, x, p, r]
+        base_names = ["q", "s", "x", "p", "r"]
+        fns = {}
+        N_prev = T.sym("N_prev", self.nz, self.tangent_dim)
+        alpha = T.sym("alpha", self.tangent_dim)
+        K_c, K_v, dt = T.sym("K_c"), T.sym("K_v"), T.sym("dt")
+        v_max, a_max = T.sym("v_max", nq), T.sym("a_max", nq)
+        dq = T.sym("dq", nq)
         diag_names = ["N", "c", "g_rows", "J_q", "J_x_dx", "smallest_pivot", "basis_defect"]
         discrete_names = ["s_sync", "s_next", "e_next", "predicted_excess", "predicted", "innovation_moments"]
         # The tracking margin's inputs: the raw rows (offsets added back) this step was predicted to reach.
-        predicted_prev = ca.SX.sym("predicted_prev", self.n_rows)
+        predicted_prev = T.sym("predicted_prev", n_rows)
         innovation = g_rows + r - predicted_prev
         moments = ca.vertcat(innovation, innovation * innovation)
 
         def tangent_at(slack):
-            Jz, Jx = jac_fn(q, slack, x, p, r)
-            pinv = DampedPseudoInverse(Jz, self.rank_tol)
-            N, defect = aligned_basis_sym(pinv, N_prev)
+            Jz, Jx = user.jacobians(q, slack, x, p, r)
+            pinv = Pinv(Jz, self.rank_tol)
+            N, defect = basis(pinv, N_prev)
             return Jz[:, :nq], Jx, pinv, N, defect
 
         # Velocity level: [dq; ds] = N alpha - J^+ (K_c c + J_x dx).
@@ -234,7 +298,7 @@ class ConstraintManifold:
             J_q, Jx, pinv, N, defect = tangent_at(slack)
             tangent = N @ alpha
             correction = -pinv.apply(K_c * c_now + Jx @ dx)
-            beta = box_share_sym(correction[:nq], tangent[:nq], -v_max, v_max)
+            beta = box(correction[:nq], tangent[:nq], -v_max, v_max)
             diag = [N, c_now, g_rows, J_q, Jx @ dx, pinv.smallest_pivot, defect]
             names_in = base_names + ["dx", "N_prev", "alpha", "K_c", "v_max"]
             if not discrete:
@@ -244,25 +308,24 @@ class ConstraintManifold:
                 continue
 
             def predicted(u, slack=slack):
-                return e_fn(q + dt * u[:nq], x + dt * dx, p, r), slack + dt * u[nq:]
+                return user.e(q + dt * u[:nq], x + dt * dx, p, r), slack + dt * u[nq:]
 
             # The sampled target: equality rows decay at rate K_c; a slack row outside its bound (the
             # synchronised c > 0: a plant error or a binding box put it there) is brought back within
             # the step, as far as the box allows, rather than left to decay across many samples.
-            target = ca.vertcat(*[(1 - K_c * dt) * (ca.fmin(c_now[i], 0.0) if has else c_now[i])
-                                  for i, has in enumerate(slack_mask)])
+            target = (1 - K_c * dt) * on_rows(ca.fmin(c_now, 0.0), c_now, slack_rows)
 
             def residual(u, target=target, predicted=predicted):
                 e_next, s_next = predicted(u)
                 return e_next + h_rows(s_next) - target
 
             def jacobian(u, slack=slack):
-                return jac_fn(q + dt * u[:nq], slack + dt * u[nq:], x + dt * dx, p, r)[0]
+                return user.jacobians(q + dt * u[:nq], slack + dt * u[nq:], x + dt * dx, p, r)[0]
 
-            u = _clipped(chord_command(correction, tangent, beta, residual, jacobian, pinv, dt, nq, -v_max, v_max),
-                         nq, -v_max, v_max)
+            u = _clipped(chord_command(correction, tangent, beta, residual, jacobian, pinv, dt, nq, -v_max, v_max,
+                                       box_share=box), nq, -v_max, v_max)
             e_next, _ = predicted(u)
-            excess = row_excess(e_next, ca.SX.zeros(self.n_rows), residual(u), slack_mask)
+            excess = row_excess(e_next, T.zeros(n_rows), residual(u), slack_rows)
             fns["discrete_velocity_map"] = _function(
                 "discrete_velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max, dt, predicted_prev],
                 [u] + diag + [slack, slack + dt * u[nq:], e_next, excess, e_next + r, moments],
@@ -276,24 +339,24 @@ class ConstraintManifold:
         J_q, Jx, pinv, N, defect = tangent_at(s)
         viability_free = J_q @ dq + Jx @ dx + K_c * g_rows
         psi = viability_free + h_rows(s)
-        drift = ca.jacobian(psi, ca.vertcat(q, x)) @ ca.vertcat(dq, dx)
+        drift = user.drift(q, s, x, p, r, dq, dx, K_c)
         correction = -pinv.apply(K_v * psi + drift)
         lo = ca.fmax(-a_max, (-v_max - dq) / dt)
         hi = ca.fmin(a_max, (v_max - dq) / dt)
         tangent = N @ alpha
-        beta = box_share_sym(correction[:nq], tangent[:nq], lo, hi)
+        beta = box(correction[:nq], tangent[:nq], lo, hi)
         diag = [N, psi, g_rows, J_q, Jx @ dx, pinv.smallest_pivot, defect]
         acc_in = base_in + [dq, dx, N_prev, alpha, K_c, K_v, v_max, a_max, dt]
         acc_names = base_names + ["dq", "dx", "N_prev", "alpha", "K_c", "K_v", "v_max", "a_max", "dt"]
         fns["acceleration_map"] = _function("acceleration_map", acc_in, [_clipped(correction + beta * tangent, nq, lo, hi)]
                                             + diag, acc_names, ["u"] + diag_names)
-        psi_prev = ca.SX.sym("psi_prev", self.n_rows)
+        psi_prev = T.sym("psi_prev", n_rows)
 
         def landing(ds):
             """Per slack, whether the step's rate is replaced (1.0) or kept (0.0); see slack_rates."""
             if self.slack.kind == "square":
-                return [ca.if_else(s[j] * (s[j] + dt * ds[j]) < 0, 1.0, 0.0) for j in range(self.n_slack)]
-            return [ca.if_else(ds[j] < -2.0 / (self.slack.beta * dt), 1.0, 0.0) for j in range(self.n_slack)]
+                return s * (s + dt * ds) < 0
+            return ds < -2.0 / (self.slack.beta * dt)
 
         def slack_rates(ds):
             """The slack rates the step applies: a slack that would cross zero within it lands on zero.
@@ -303,26 +366,24 @@ class ConstraintManifold:
             flip sign from step to step (a limit cycle that the crossing otherwise allows). The exp
             slack's part, h (1 + beta dt ds / 2), is kept >= 0 the same way.
             """
-            floor = [-s[j] / dt if self.slack.kind == "square" else -2.0 / (self.slack.beta * dt)
-                     for j in range(self.n_slack)]
-            rates = [ca.if_else(flag > 0, floor[j], ds[j]) for j, flag in enumerate(landing(ds))]
-            return ca.vertcat(*rates) if rates else ds
+            if not n_slack:
+                return ds
+            floor = -s / dt if self.slack.kind == "square" else -2.0 / (self.slack.beta * dt) * T.ones(n_slack)
+            return ca.if_else(landing(ds), floor, ds)
 
         def slack_term(ds):
             """The slack's part of psi_k, h(s) + dt/2 h'(s) ds: linear in ds, with the weight dt/2 that the
             step's acceleration has on the rows, so that the tangent directions of [J, h'(s)] stay
             tangent to psi_k."""
-            rates = slack_rates(ds)
-            return [self.slack.h(s[j]) + 0.5 * dt * ca.jacobian(self.slack.h(s[j]), s[j]) * rates[j]
-                    for j in range(self.n_slack)]
+            return self.slack.h(s) + 0.5 * dt * self.slack.dh(s) * slack_rates(ds)
 
         def sampled_viability(u):
             """psi_k of the step under the zero-order hold as (slack-free part, slack part), and e_{k+1}."""
-            e_next = e_fn(q + dt * dq + 0.5 * dt ** 2 * u[:nq], x + dt * dx, p, r)
-            terms = [ca.SX(0.0)] * self.n_rows
-            for j, value in zip(slack_rows, slack_term(u[nq:])):
-                terms[j] = value
-            return (e_next - (1 - K_c * dt) * g_rows) / dt, ca.vertcat(*terms), e_next
+            e_next = user.e(q + dt * dq + 0.5 * dt ** 2 * u[:nq], x + dt * dx, p, r)
+            terms = T.zeros(n_rows)
+            if n_slack:
+                terms[slack_rows] = slack_term(u[nq:])
+            return (e_next - (1 - K_c * dt) * g_rows) / dt, terms, e_next
 
         def remembered(u):
             """psi_k as the next step's memory, its slack-free part held at or below 0 on slack rows.
@@ -331,7 +392,7 @@ class ConstraintManifold:
             step is asked to return, e_{k+1} <= (1 - K_c dt) e_k, not allowed to go on rising.
             """
             free, terms, _ = sampled_viability(u)
-            return ca.vertcat(*[ca.fmin(free[i], 0.0) if has else free[i] for i, has in enumerate(slack_mask)]) + terms
+            return on_rows(ca.fmin(free, 0.0), free, slack_rows) + terms
 
         def viability_residual(u):
             free, terms, _ = sampled_viability(u)
@@ -339,33 +400,28 @@ class ConstraintManifold:
 
         def viability_jacobian(u):
             # d psi_k / d(a, ds) = dt/2 [J_q(q+), diag h'(s)], without the slacks that land on zero.
-            J_next = jac_fn(q + dt * dq + 0.5 * dt ** 2 * u[:nq], s, x + dt * dx, p, r)[0]
-            if not self.n_slack:
+            J_next = user.jacobians(q + dt * dq + 0.5 * dt ** 2 * u[:nq], s, x + dt * dx, p, r)[0]
+            if not n_slack:
                 return J_next
-            kept = ca.vertcat(*[1.0 - flag for flag in landing(u[nq:])])
-            return ca.horzcat(J_next[:, :nq], J_next[:, nq:] @ ca.diag(kept))
+            return ca.horzcat(J_next[:, :nq], J_next[:, nq:] @ ca.diag(1.0 - landing(u[nq:])))
 
         u = _clipped(chord_command(correction, tangent, beta, viability_residual, viability_jacobian, pinv, 0.5 * dt,
-                                   nq, lo, hi), nq, lo, hi)
+                                   nq, lo, hi, box_share=box), nq, lo, hi)
         u = ca.vertcat(u[:nq], slack_rates(u[nq:]))
         e_next = sampled_viability(u)[2]
-        excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * g_rows), dt * viability_residual(u), slack_mask)
+        excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * g_rows), dt * viability_residual(u), slack_rows)
         # At a start there is no previous step: the memory that makes the first step the Euler map's
         # (its sampled viability, one decay step back), so that a reset does not jolt the command.
         euler = _clipped(correction + beta * tangent, nq, lo, hi)
         fns["discrete_acceleration_map"] = _function(
             "discrete_acceleration_map", acc_in + [psi_prev, predicted_prev],
             [u] + diag + [s, s + dt * u[nq:], e_next, excess, e_next + r, moments, remembered(u),
-                          ca.mmax(ca.fabs(s)) if self.n_slack else ca.SX(0.0)],
+                          ca.mmax(ca.fabs(s)) if n_slack else T(0.0)],
             acc_names + ["psi_prev", "predicted_prev"],
             ["u"] + diag_names + discrete_names + ["psi", "slack_size"])
         # Its own Function, called at a (re)start only: every output of a Function is computed on every call.
         fns["discrete_acceleration_start"] = _function(
             "discrete_acceleration_start", acc_in, [remembered(euler) / (1 - K_v * dt)], acc_names, ["psi_start"])
-        fns["constraint_rows"] = _function("constraint_rows", [q, x, p, r], [g_rows], ["q", "x", "p", "r"], ["rows"])
-        fns["viability_rows"] = _function(
-            "viability_rows", [q, x, p, r, dq, dx, K_c], [viability_free],
-            ["q", "x", "p", "r", "dq", "dx", "K_c"], ["rows"])
         return fns
 
     # ----- numeric helpers for set-up ---------------------------------------
@@ -400,6 +456,15 @@ def _function(name, inputs, outputs, names_in, names_out) -> ca.Function:
     several predicted states, and the Euler and discrete maps share their prefix.
     """
     return ca.Function(name, inputs, [ca.densify(o) for o in outputs], names_in, names_out, {"cse": True})
+
+
+@dataclass(frozen=True)
+class _UserRows:
+    """The user's rows as SX Functions: slack-free rows, Jacobians, and the viability's drift term."""
+
+    e: ca.Function
+    jacobians: ca.Function
+    drift: ca.Function
 
 
 def _clipped(u: ca.SX, nq: int, lo: ca.SX, hi: ca.SX) -> ca.SX:

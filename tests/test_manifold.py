@@ -1,9 +1,13 @@
 """The tightened manifold: rows, margins, and exact Jacobians checked against finite differences."""
+import shutil
+
 import numpy as np
 import pytest
 
 import roscom_opt as ro
 from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, circle_set
+
+needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 
 
 def _fd(fun, z, h=1e-6):
@@ -71,3 +75,81 @@ def test_slack_puts_state_on_manifold():
     s = m.slack_for(ARM_Q0, ARM_X0, ARM_P0)
     c = np.array(m.functions["manifold_constraint"](ARM_Q0, s, ARM_X0, ARM_P0, m.offsets)).ravel()
     np.testing.assert_allclose(c, 0.0, atol=1e-12)
+
+
+def test_map_form_is_checked():
+    with pytest.raises(ro.errors.InvalidParameterError, match="map_form"):
+        ro.ConstraintManifold(circle_set(), map_form="loops")
+
+
+def _states(m, q0, x0, p0, rng, n=4):
+    """States near a feasible pose, on the manifold, with the basis of the previous step (as a layer has them)."""
+    J_fn = m.functions["manifold_jacobian"]
+    for _ in range(n):
+        q = q0 + rng.normal(0, 0.05, m.nq)
+        x = x0 + rng.normal(0, 0.02, m.nx)
+        s = m.slack_for(q, x, p0) + rng.normal(0, 1e-3, m.n_slack)
+        J = np.array(J_fn(q + rng.normal(0, 1e-3, m.nq), s, x, p0, m.offsets)[0])
+        yield {"q": q, "s": s, "x": x, "p": p0, "r": m.offsets, "dq": rng.normal(0, 0.3, m.nq),
+               "dx": rng.normal(0, 0.1, m.nx), "N_prev": ro.tangent.null_space_svd(J, m.tangent_dim),
+               "alpha": rng.uniform(-1, 1, m.tangent_dim), "K_c": 10.0, "K_v": 20.0,
+               "v_max": np.full(m.nq, 2.0), "a_max": np.full(m.nq, 20.0), "dt": 0.01,
+               "predicted_prev": rng.normal(0, 1e-3, m.n_rows), "psi_prev": rng.normal(0, 1e-3, m.n_rows)}
+
+
+MAPS = ("velocity_map", "discrete_velocity_map", "acceleration_map", "discrete_acceleration_map",
+        "discrete_acceleration_start")
+
+
+def _systems():
+    from conftest import seven_joint_arm
+    arm7, q7 = seven_joint_arm()
+    return {"arm3": (arm_set(), ARM_Q0, ARM_X0, ARM_P0), "arm7": (arm7.constraint_set, q7, np.zeros(0), np.zeros(1))}
+
+
+@pytest.mark.parametrize("system", ["arm3", "arm7"])
+@pytest.mark.parametrize("slack", ["square", "exp"])
+def test_compact_form_equals_unrolled_form(system, slack):
+    """Same names, inputs and outputs, and the same numbers to round-off: both levels, both discretisations."""
+    cs, q0, x0, p0 = _systems()[system]
+    forms = {f: ro.ConstraintManifold(cs, 0.99, "cvar", slack=slack, map_form=f) for f in ("unrolled", "compact")}
+    unrolled, compact = forms["unrolled"].functions, forms["compact"].functions
+    assert list(unrolled) == list(compact)
+    for name in unrolled:
+        a, b = unrolled[name], compact[name]
+        assert (a.name_in(), a.name_out()) == (b.name_in(), b.name_out()), name
+        assert [a.size_in(i) for i in range(a.n_in())] == [b.size_in(i) for i in range(b.n_in())], name
+        assert [a.size_out(i) for i in range(a.n_out())] == [b.size_out(i) for i in range(b.n_out())], name
+    rng = np.random.default_rng(7)
+    for state in _states(forms["unrolled"], q0, x0, p0, rng):
+        for name in MAPS + ("manifold_jacobian", "constraint_rows", "viability_rows", "manifold_constraint"):
+            a, b = unrolled[name], compact[name]
+            got_a, got_b = a.call({k: state[k] for k in a.name_in()}), b.call({k: state[k] for k in b.name_in()})
+            for out in a.name_out():
+                np.testing.assert_allclose(np.array(got_b[out]), np.array(got_a[out]), rtol=1e-10, atol=1e-10,
+                                           err_msg=f"{name}:{out}")
+
+
+def test_auto_form_is_unrolled_for_small_systems_and_compact_for_large():
+    from _common import chain_manifold
+    assert circle_set().tighten().resolved_map_form == "unrolled"
+    assert arm_set().tighten().resolved_map_form == "unrolled"
+    big, _ = chain_manifold(7, 40)
+    assert big.resolved_map_form == "compact"
+    assert ro.ConstraintManifold(big.constraint_set, map_form="unrolled").resolved_map_form == "unrolled"
+
+
+@needs_cc
+def test_compact_form_compiled_equals_interpreted(tmp_path):
+    from roscom_opt import codegen
+    m = ro.ConstraintManifold(arm_set(), 0.99, "cvar", map_form="compact")
+    compiled = codegen.compile_functions(m.functions, directory=tmp_path)
+    rng = np.random.default_rng(3)
+    for state in _states(m, ARM_Q0, ARM_X0, ARM_P0, rng, n=3):
+        for name in MAPS:
+            fn = m.functions[name]
+            args = {k: state[k] for k in fn.name_in()}
+            expected, got = fn.call(args), compiled[name].call(args)
+            for out in fn.name_out():
+                np.testing.assert_allclose(np.array(got[out]), np.array(expected[out]), rtol=1e-12, atol=1e-12,
+                                           err_msg=f"{name}:{out}")

@@ -1,0 +1,311 @@
+"""The maps' generic linear algebra as loops: CasADi MX nodes over small fixed-size SX steps.
+
+Unrolled into SX, the semi-definite Cholesky factorisations and their solves are O(m^3) and
+O(m^2 k) instructions of straight-line code and the polar iterations O(nz k^2), and gcc's time
+on one huge function grows faster than its size (``docs/architecture.md``, item 11). Here the
+same arithmetic is written so that the generated C is a loop whose body does not grow with the
+problem's cube:
+
+- the factorisation is a ``mapaccum`` over its ``m`` columns of one right-looking step on the
+  lower triangle of the Schur complement, kept with its current pivot at ``(0, 0)`` (the step
+  shifts it up and left and pads with zeros, so that one fixed-size step serves every column);
+- forward and back substitution are folds of one row each over the packed columns;
+- products are ``ca.mtimes`` on MX, which generate as sparse-aware loops.
+
+The rules are the unrolled ones (``tangent.py``): the pivot floor, the smallest-pivot damping of
+:class:`~roscom_opt.tangent.DampedPseudoInverse`, four Newton-Schulz iterations, the box share.
+Only the order of the round-off differs.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+
+from .tangent import _PIVOT_FLOOR, POLAR_ITERATIONS, box_share_sym, cholesky_solve_sym, cholesky_sym
+
+
+# A step of at most this many multiply-adds is unrolled SX (fastest); a larger one is MX, a loop:
+# gcc -O2 took over a minute on the 5050 multiply-adds of the SX step of 100 rows.
+STEP_UNROLLED_MAX = 1024
+# A whole factorisation, solve or polar decomposition of at most this many multiply-adds is one
+# unrolled SX Function, emitted once and called wherever the map needs it: straight-line code is
+# the fastest, and split into Functions of this size gcc's time stays about linear in the total.
+KERNEL_UNROLLED_MAX = 16000
+
+
+def _step_type(multiply_adds: int):
+    return ca.SX if multiply_adds <= STEP_UNROLLED_MAX else ca.MX
+
+
+@lru_cache(maxsize=None)
+def _factor_step(m: int) -> ca.Function:
+    """One column of the factorisation: (lower-triangular Schur complement) -> (the next one, packed column).
+
+    Packed column ``j`` holds ``L[j, j], L[j+1, j], ..., L[m-1, j]`` and then zeros.
+    """
+    T = _step_type(m * m // 2)
+    S = T.sym("S", ca.Sparsity.lower(m))
+    d = S[0, 0]
+    kept = d > _PIVOT_FLOOR
+    pivot = ca.sqrt(ca.fmax(d, _PIVOT_FLOOR))
+    col = ca.vertcat(ca.if_else(kept, S[1:, 0] / pivot, T.zeros(m - 1)), 0.0) if m > 1 else T.zeros(1)
+    shifted = ca.project(ca.diagcat(S[1:, 1:], T.zeros(1, 1)), ca.Sparsity.lower(m)) if m > 1 else T.zeros(1, 1)
+    # Only the lower triangle is formed: mac keeps the sparsity of its accumulator.
+    nxt = ca.project(ca.mac(-col, col.T, shifted), ca.Sparsity.lower(m))
+    packed = ca.vertcat(pivot, col[:m - 1]) if m > 1 else pivot
+    return ca.Function(f"chol_step_{m}", [S], [nxt, packed], ["S"], ["S_next", "L_col"])
+
+
+@lru_cache(maxsize=None)
+def _forward_step(m: int, k: int) -> ca.Function:
+    """One row of forward substitution ``L Y = B``: (B, packed column) -> (B updated and shifted, y^T)."""
+    T = _step_type(m * k)
+    B = T.sym("B", m, k)
+    col = T.sym("L_col", m)
+    y = B[0, :] / col[0]
+    nxt = ca.vertcat(B[1:, :] - ca.mtimes(_below(col), y), T.zeros(1, k))
+    return ca.Function(f"forward_step_{m}_{k}", [B, col], [nxt, y.T], ["B", "L_col"], ["B_next", "y"])
+
+
+@lru_cache(maxsize=None)
+def _backward_step(m: int, k: int) -> ca.Function:
+    """One row of back substitution ``L^T X = Y``, last row first: (rows solved, packed column, y) -> (.., x^T).
+
+    The state holds the rows already solved, nearest first, so that row ``i`` needs only its own
+    packed column: ``x_i = (y_i - L[i+1:, i] . X[i+1:]) / L[i, i]``.
+    """
+    T = _step_type(m * k)
+    X = T.sym("X", m, k)
+    col = T.sym("L_col", m)
+    y = T.sym("y", k)
+    x = (y.T - ca.mtimes(_below(col).T, X[:m - 1, :])) / col[0]
+    nxt = ca.vertcat(x, X[:m - 1, :])
+    return ca.Function(f"backward_step_{m}_{k}", [X, col, y], [nxt, x.T], ["X", "L_col", "y"], ["X_next", "x"])
+
+
+def _below(col):
+    """The entries below the pivot of a packed column, as a column (also when there are none)."""
+    return ca.reshape(col[1:], col.numel() - 1, 1)
+
+
+def _packed(L: ca.SX) -> ca.SX:
+    m = L.size1()
+    out = ca.SX.zeros(m, m)
+    for j in range(m):
+        for a in range(m - j):
+            out[a, j] = L[j + a, j]
+    return out
+
+
+def _unpacked(packed: ca.SX) -> ca.SX:
+    m = packed.size1()
+    L = ca.SX.zeros(m, m)
+    for j in range(m):
+        for a in range(m - j):
+            L[j + a, j] = packed[a, j]
+    return L
+
+
+@lru_cache(maxsize=None)
+def _factor(m: int) -> ca.Function:
+    """(lower triangle of A) -> (packed factor, m x m: column j is packed column j; smallest pivot).
+
+    Small enough (``KERNEL_UNROLLED_MAX``), it is the unrolled :func:`tangent.cholesky_sym` itself.
+
+    A chain of calls of one step, not a ``mapaccum``: CasADi's mapaccum keeps every intermediate
+    state as an output (here ``m`` Schur complements, m^3/2 numbers), where a chain of calls lets
+    the generated code reuse one work vector. Its own Function, so that its ``m`` calls are
+    emitted once however often a map factorises.
+    """
+    if m ** 3 // 6 <= KERNEL_UNROLLED_MAX:
+        A = ca.SX.sym("A", ca.Sparsity.lower(m))
+        L, smallest = cholesky_sym(A)
+        return ca.Function(f"chol_{m}", [A], [_packed(L), smallest], ["A"], ["L", "smallest_pivot"])
+    step = _factor_step(m)
+    A = ca.MX.sym("A", ca.Sparsity.lower(m))
+    S, cols = A, []
+    for _ in range(m):
+        S, col = step(S)
+        cols.append(col)
+    packed = ca.horzcat(*cols)
+    return ca.Function(f"chol_{m}", [A], [packed, ca.mmin(packed[0, :])], ["A"], ["L", "smallest_pivot"])
+
+
+@lru_cache(maxsize=None)
+def _solve(m: int, k: int) -> ca.Function:
+    """(packed factor, B) -> X with ``L L^T X = B``; unrolled (:func:`tangent.cholesky_solve_sym`) when small."""
+    if m * m * k <= KERNEL_UNROLLED_MAX:
+        L, B = ca.SX.sym("L", m, m), ca.SX.sym("B", m, k)
+        return ca.Function(f"chol_solve_{m}_{k}", [L, B], [cholesky_solve_sym(_unpacked(L), B)], ["L", "B"], ["X"])
+    forward, backward = _forward_step(m, k), _backward_step(m, k)
+    L, B = ca.MX.sym("L", m, m), ca.MX.sym("B", m, k)
+    cols = ca.horzsplit(L)
+    state, ys = B, []
+    for col in cols:
+        state, y = forward(state, col)
+        ys.append(y)
+    state, xs = ca.MX.zeros(m, k), []
+    for col, y in zip(reversed(cols), reversed(ys)):
+        state, x = backward(state, col, y)
+        xs.append(x)
+    return ca.Function(f"chol_solve_{m}_{k}", [L, B], [ca.horzcat(*reversed(xs)).T], ["L", "B"], ["X"])
+
+
+def cholesky(A: ca.MX) -> tuple[ca.MX, ca.MX]:
+    """Packed lower Cholesky factor (see :func:`_factor_step`) of symmetric PSD ``A`` and its smallest pivot."""
+    m = A.size1()
+    return _factor(m)(ca.project(ca.densify(A), ca.Sparsity.lower(m)))
+
+
+def cholesky_solve(packed: ca.MX, B: ca.MX) -> ca.MX:
+    """Solve ``L L^T X = B`` for the packed factor ``L`` (B may have several columns)."""
+    return _solve(*B.shape)(packed, ca.densify(B))
+
+
+def _key(sp: ca.Sparsity) -> tuple:
+    return sp.size1(), sp.size2(), tuple(sp.colind()), tuple(sp.row())
+
+
+def _from_key(key: tuple) -> ca.Sparsity:
+    m, n, colind, row = key
+    return ca.Sparsity(m, n, list(colind), list(row))
+
+
+def _kernel_type(multiply_adds: int):
+    return ca.SX if multiply_adds <= KERNEL_UNROLLED_MAX else ca.MX
+
+
+@lru_cache(maxsize=None)
+def _gram_factor(key: tuple) -> ca.Function:
+    """(J, damping) -> (packed factor of ``J J^T + damping I``, its smallest pivot), for J of this sparsity."""
+    sp = _from_key(key)
+    m = sp.size1()
+    T = _kernel_type(sp.nnz() * m + m ** 3 // 6)
+    J, damping = T.sym("J", sp), T.sym("damping")
+    A = ca.mtimes(J, J.T) + damping * ca.DM.eye(m)
+    if T is ca.SX:
+        L, smallest = cholesky_sym(A)
+        L = _packed(L)
+    else:
+        L, smallest = cholesky(A)
+    return ca.Function(f"gram_factor_{m}", [J, damping], [L, smallest], ["J", "damping"], ["L", "smallest_pivot"])
+
+
+@lru_cache(maxsize=None)
+def _apply(key: tuple, k: int) -> ca.Function:
+    """(J, packed factor of J J^T + damping I, B) -> ``J^T (L L^T)^{-1} B``, for J of this sparsity."""
+    sp = _from_key(key)
+    m = sp.size1()
+    T = _kernel_type((sp.nnz() + m * m) * k)
+    J, L, B = T.sym("J", sp), T.sym("L", m, m), T.sym("B", m, k)
+    X = cholesky_solve_sym(_unpacked(L), B) if T is ca.SX else cholesky_solve(L, B)
+    return ca.Function(f"pinv_apply_{m}_{k}", [J, L, B], [ca.mtimes(J.T, X)], ["J", "L", "B"], ["out"])
+
+
+@lru_cache(maxsize=None)
+def _project(key: tuple, k: int) -> ca.Function:
+    """(J, packed factor, N_prev) -> ``N_prev - J^+ J N_prev``, the previous basis on the new null space."""
+    sp = _from_key(key)
+    m, nz = sp.size1(), sp.size2()
+    T = _kernel_type((2 * sp.nnz() + m * m) * k)
+    J, L, N_prev = T.sym("J", sp), T.sym("L", m, m), T.sym("N_prev", nz, k)
+    JN = ca.mtimes(J, N_prev)
+    X = cholesky_solve_sym(_unpacked(L), JN) if T is ca.SX else cholesky_solve(L, JN)
+    return ca.Function(f"project_{m}_{k}", [J, L, N_prev], [N_prev - ca.mtimes(J.T, X)], ["J", "L", "N_prev"], ["X"])
+
+
+class CompactPseudoInverse:
+    """:class:`~roscom_opt.tangent.DampedPseudoInverse`, the same rule, as calls of Functions emitted once.
+
+    ``J J^T + 0 I`` is ``J J^T`` to the bit, so at full rank (no damping) the damped factor *is*
+    the undamped one: it is computed only where the damping is on (a short-circuit ``if_else``),
+    with the same numbers as computing it always.
+    """
+
+    def __init__(self, J: ca.MX, rank_tol: float, damping: ca.MX | None = None):
+        self.J = J
+        self._key = _key(J.sparsity())
+        factor = _gram_factor(self._key)
+        if damping is None:
+            undamped, self.smallest_pivot = factor(J, 0.0)
+            damping = ca.fmax(0.0, rank_tol ** 2 - self.smallest_pivot ** 2)
+            self._L = ca.if_else(damping > 0, factor(J, damping)[0], undamped, True)
+        else:
+            self._L = factor(J, damping)[0]
+        self.damping = damping
+
+    def at(self, J: ca.MX) -> "CompactPseudoInverse":
+        return CompactPseudoInverse(J, 0.0, self.damping)
+
+    def apply(self, B: ca.MX) -> ca.MX:
+        return _apply(self._key, B.size2())(self.J, self._L, ca.densify(B))
+
+    def project(self, N_prev: ca.MX) -> ca.MX:
+        """``N_prev - J^+ J N_prev``."""
+        return _project(self._key, N_prev.size2())(self.J, self._L, N_prev)
+
+
+def _lower_product(A, B):
+    """``A @ B`` for a product known to be symmetric: the lower triangle formed, the upper mirrored."""
+    k = A.size1()
+    out = ca.SX.zeros(k, k)
+    for j in range(k):
+        for i in range(j, k):
+            out[i, j] = ca.dot(A[i, :].T, B[:, j])
+            out[j, i] = out[i, j]
+    return out
+
+
+@lru_cache(maxsize=None)
+def _polar(nz: int, k: int) -> ca.Function:
+    """(projected N_prev) -> (its polar factor after POLAR_ITERATIONS Newton-Schulz steps, the defect).
+
+    Small (``KERNEL_UNROLLED_MAX``), unrolled SX in ``k x k``: with ``X_i = X_0 P_i``, every
+    ``M_i = 1.5 I - 0.5 X_i^T X_i`` is a polynomial in ``G_0 = X_0^T X_0``, so the iteration runs on
+    ``G_{i+1} = M_i G_i M_i`` and ``P_{i+1} = P_i M_i``, and ``X_0`` is multiplied once at the end:
+    the same iterates as ``X <- 1.5 X - 0.5 X X^T X`` up to round-off, in O(nz k^2 + k^3) instead of
+    O(iterations nz k^2). Larger, MX products (loops), iterating on ``X`` as the unrolled form does.
+    The defect is measured on the result, ``max |N^T N - I|``, not taken from the recursion.
+    """
+    eye = ca.DM.eye(k)
+    small = 2 * nz * k * k + POLAR_ITERATIONS * 2 * k ** 3 <= KERNEL_UNROLLED_MAX
+    X0 = (ca.SX if small else ca.MX).sym("X", nz, k)
+    if small:
+        G = _lower_product(X0.T, X0)
+        P = None
+        for i in range(POLAR_ITERATIONS):
+            M = 1.5 * eye - 0.5 * G
+            P = M if P is None else P @ M
+            if i + 1 < POLAR_ITERATIONS:
+                G = _lower_product(M, G @ M)
+        N = X0 @ P if POLAR_ITERATIONS else X0
+        gram = _lower_product(N.T, N)
+    else:
+        N = X0
+        for _ in range(POLAR_ITERATIONS):
+            N = 1.5 * N - 0.5 * ca.mtimes(N, ca.mtimes(N.T, N))
+        gram = ca.mtimes(N.T, N)
+    defect = ca.mmax(ca.fabs(gram - eye)) if k else 0.0
+    return ca.Function(f"polar_{nz}_{k}", [X0], [N, defect], ["X"], ["N", "defect"])
+
+
+def aligned_basis(pinv: CompactPseudoInverse, N_prev: ca.MX) -> tuple[ca.MX, ca.MX]:
+    """:func:`~roscom_opt.tangent.aligned_basis_sym`: the same projection and polar factor."""
+    X = pinv.project(N_prev)
+    if not X.size2():
+        return X, ca.MX(0.0)
+    N, defect = _polar(*X.shape)(X)
+    return N, defect
+
+
+@lru_cache(maxsize=None)
+def _box_share(n: int) -> ca.Function:
+    c, t, lo, hi = (ca.SX.sym(name, n) for name in ("correction", "tangent", "lo", "hi"))
+    return ca.Function(f"box_share_{n}", [c, t, lo, hi], [box_share_sym(c, t, lo, hi)])
+
+
+def box_share(correction: ca.MX, tangent: ca.MX, lo: ca.MX, hi: ca.MX) -> ca.MX:
+    """:func:`~roscom_opt.tangent.box_share_sym` itself, O(n) SX emitted once and called (an MX node per
+    element-wise operation costs more than the arithmetic at these sizes)."""
+    return _box_share(correction.numel())(correction, tangent, lo, hi)
