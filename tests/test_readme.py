@@ -1,5 +1,7 @@
 """The README's examples run as written and print what they promise."""
 import re
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -24,7 +26,22 @@ def test_readme_example_runs(tmp_path, monkeypatch, capsys):
     assert "-0.1332" in lines[0]
     err, kept = lines[1].split()
     assert float(err) < 2e-3 and kept == "True"
-    assert (tmp_path / "controller_c" / "main.c").is_file()
+
+
+@pytest.mark.skipif(shutil.which("make") is None or shutil.which("cc") is None, reason="no make or C compiler")
+def test_readme_controller_commands_build_and_run(tmp_path, monkeypatch):
+    """The README's `roscom codegen ... --controller` and `make` lines, as written, from the repository root."""
+    from roscom_opt.cli import main
+
+    (block,) = [b for b in re.findall(r"```bash\n(.*?)```", README.read_text(), re.S) if "make -C arm_c" in b]
+    codegen, build = (line.split("#")[0].split() for line in block.strip().splitlines())
+    assert codegen[:2] == ["roscom", "codegen"]
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "examples").symlink_to(README.parent / "examples")
+    assert main(codegen[1:]) == 0
+    run = subprocess.run(" ".join(build), shell=True, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert "100000 steps" in run.stdout and "ns per step" in run.stdout
 
 
 def test_readme_urdf_example_keeps_the_flange_above_the_tightened_table(tmp_path, monkeypatch, capsys):
