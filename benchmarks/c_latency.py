@@ -38,7 +38,8 @@ import numpy as np  # noqa: E402
 
 import roscom_opt as ro  # noqa: E402
 from _common import arm_manifold, circle_manifold, parser, percall, write_json  # noqa: E402
-from roscom_opt.codegen import find_compiler  # noqa: E402
+from roscom_opt.codegen import compile_functions, find_compiler  # noqa: E402
+from roscom_opt.fastcall import BoundFunction  # noqa: E402
 
 TARGETS_NS = {"circle": 2000.0, "arm7": 10000.0}  # velocity_map per call (BENCHMARKS.md)
 PERCALL_SAMPLES = 20000
@@ -72,7 +73,7 @@ def example_inputs(m, layer) -> dict[str, np.ndarray]:
     return {"q": layer._q, "s": layer._s, "x": layer._x, "dx": layer._dx, "p": layer._p, "r": m.offsets,
             "N_prev": layer._N_prev, "alpha": layer._alpha, "K_c": np.array([10.0]), "K_v": np.array([20.0]),
             "v_max": layer.velocity_limit, "a_max": layer.acceleration_limit, "dt": np.array([layer.dt]),
-            "dq": layer._dq}
+            "dq": layer._dq, "psi_prev": layer._psi_prev, "predicted_prev": np.zeros(m.n_rows)}
 
 
 def makefile_cflags(makefile: Path) -> str:
@@ -176,8 +177,11 @@ def bench_system(name, m, q0, p, level, flag_sets, repeats, quick, workdir: Path
             "per_call_ns": {"median": float(np.median(per_call)), "p99": float(np.percentile(per_call, 99)),
                             "samples": int(per_call.size), "clock_overhead_ns": float(np.median(b["overhead"]))},
         }
-    # The Python layer's view of the same map: the compiled .so (codegen's -O2 -fPIC -shared) via Function.buffer.
-    trig = percall(layer._map.trigger, 5000)
+    # The same map from Python: the compiled .so (codegen's -O2 -fPIC -shared) via Function.buffer, as the
+    # layer's interpreted-step path (QP mode) calls it.
+    map_name = f"{level}_map"
+    bound = BoundFunction(compile_functions({map_name: fns[map_name]})[map_name], values)
+    trig = percall(bound.trigger, 5000)
     result["python_trigger_ns"] = {f"{level}_map": {"median": trig["median_us"] * 1e3, "p99": trig["p99_us"] * 1e3}}
     return result
 

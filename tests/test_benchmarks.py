@@ -59,7 +59,7 @@ def test_layer_latency(tmp_path):
         assert check["free_steps"] >= entry["steps"] // 4, check
         assert entry["speedup_vs_reference"] > 0 and entry["discrete_over_euler"] > 0
         assert entry["instructions"]["discrete"] > entry["instructions"]["euler"] > 0
-        assert "map trigger (compiled C)" in entry["breakdown_us"]
+        assert "C step (foreign call)" in entry["breakdown_us"]
     assert set(res["circle/acceleration"]["reference_versions_over_reference"]) == {"reference_numpy", "reference_call"}
     assert "reference / layer" in out and "discrete / euler map" in out
 

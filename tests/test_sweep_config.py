@@ -48,4 +48,4 @@ def test_the_shipped_configs_are_valid():
     hockey = {r.label: r.config["cost_limit"] for r in shipped["air_hockey.toml"].runs}
     assert hockey["cpo"] == 25 and hockey["cpo-d5"] == 5 and hockey["pcpo-d5"] == 5
     both = load_sweep([ROOT / "configs/circle_atacom.toml", ROOT / "configs/circle_cmdp.toml"])
-    assert len(both.runs) == 20  # the ROSCOM-PPO runs are shared
+    assert len(both.runs) == 4 * 20  # 3 + 2 algorithms x 20 seeds, the ROSCOM-PPO runs shared
