@@ -9,7 +9,8 @@ exact plant with pseudo-random actions, timing each ``NAME_step`` with ``clock_g
 is repeated ``--repeats`` times; the median of the repetitions' means is the figure. Steps with a
 basis reset are inside the mean (the loop prints how many there were).
 
-    python benchmarks/controller_step.py [--steps 100000] [--repeats 5] [--quick] [--out ...]
+    python benchmarks/controller_step.py [--steps 100000] [--repeats 5] [--systems circle,arm7,air_hockey] [--quick]
+                                         [--out ...]
 """
 from __future__ import annotations
 
@@ -40,12 +41,14 @@ def system(manifold, q0, p, level) -> System:
 def main(argv=None):
     ap = parser(__doc__, 100000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--systems", default="circle,arm7,air_hockey")
     args = ap.parse_args(argv)
     steps = 10000 if args.quick else args.steps
     repeats = 2 if args.quick else args.repeats
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, (manifold, q0, p) in systems().items():
+        chosen = {k: v for k, v in systems().items() if k in args.systems.split(",")}
+        for name, (manifold, q0, p) in chosen.items():
             for level in ("velocity", "acceleration"):
                 folder = Path(tmp) / f"{name}_{level}"
                 write_controller(system(manifold, q0, p, level), folder, "bench")

@@ -124,6 +124,15 @@ def test_c_latency(tmp_path):
         assert r["per_call_ns"]["median"] >= 0 and r["bench_mean_ns"]["median"] > 0
 
 
+@pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
+def test_controller_step(tmp_path):
+    res, out = _run("controller_step", tmp_path, "--systems", "circle")
+    assert set(res) == {"circle/velocity", "circle/acceleration"}
+    for entry in res.values():
+        assert entry["step_ns_median_of_means"] > 0 and entry["make_s"] > 0 and entry["steps"] == 10000
+    assert "ns per step" in out
+
+
 def test_qp_projection(tmp_path):
     res, _ = _run("qp_projection", tmp_path)
     arm = res["arm7"]
