@@ -234,3 +234,24 @@ def test_two_controllers_link_into_one_program(tmp_path):
     subprocess.run(["cc", "-O1", "-Wall", "-Wextra", "-Werror", "-o", "both", "both.c", *sources, "-lm"], cwd=folder,
                    check=True, capture_output=True, text=True)
     assert subprocess.run([str(folder / "both")]).returncode == 0
+
+
+@needs_cc
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_the_euler_maps_step_in_c_equals_the_interpreted_step(tmp_path, level):
+    """discretisation="euler": the slack integrated in C (no map output for it), no tracking, no cascade."""
+    system = load_system(_system_file(tmp_path, level))
+    compiled, interpreted = (system.layer(discretisation="euler", compiled=flag) for flag in (True, False))
+    assert compiled._c is not None and compiled.tracking is None
+    q, dq, x = system.q0.copy(), system.dq0.copy(), system.x0.copy()
+    for layer in (compiled, interpreted):
+        layer.reset(q, dq, x, system.p0)
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        interpreted._s[:], interpreted._N_prev[:] = compiled._s, compiled._N_prev
+        alpha = rng.uniform(-1, 1, compiled.action_dim)
+        a = compiled.command(alpha, q, dq, x, system.dx0, system.p0)
+        b = interpreted.command(alpha, q, dq, x, system.dx0, system.p0)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(compiled._s, interpreted._s, rtol=0, atol=1e-9)
+        q, dq = integrate(level, q, dq, a, system.dt)
