@@ -2,8 +2,10 @@
 
 Two families of :func:`_common.chain_manifold` (a generated spatial chain, half-space rows on its
 frames, a strictly feasible home pose): ``joints`` 2..50 with 4 rows, and ``rows`` 1..100 on 7
-joints. Every size is built with ``map_form=--form`` (default ``auto``: ``ConstraintManifold``
-picks unrolled SX or compact MX linear algebra by size, ``docs/architecture.md`` item 11). For each:
+joints; and ``--extra`` systems: 50 joints x 10 rows (a target of issue 12), BENCHMARKS.md's
+7-joint 15-row arm (``arm7``) and the paper's circle. Every system is built with ``map_form=--form``
+(default ``auto``: ``ConstraintManifold`` picks unrolled SX or compact MX linear algebra by size,
+``docs/architecture.md`` item 11). For each:
 
 - ``instructions``: the discrete velocity map's CasADi instruction count in its form (an MX
   Function counts its nodes, a call of a loop-form step as one: not comparable across forms);
@@ -27,7 +29,8 @@ it O(m^3) (the undamped one only for its smallest pivot); solves for the correct
 ``J^+ J N_prev`` O(m^2 k + m nz k); four Newton-Schulz polar iterations O(nz k^2) each. The
 unrolled form is that many instructions of straight-line code; the compact form is loops.
 
-    python benchmarks/scaling.py [--quick] [--form auto|unrolled|compact] [--compare-max 40000] [--out ...]
+    python benchmarks/scaling.py [--quick] [--form auto|unrolled|compact] [--compare-max 40000] [--extra 50x10]
+                                 [--out ...]
 """
 from __future__ import annotations
 
@@ -44,7 +47,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
 import roscom_opt as ro  # noqa: E402
-from _common import RESULTS, chain_manifold, interleaved, parser, stats, write_json  # noqa: E402
+from _common import (RESULTS, arm_manifold, chain_manifold, circle_manifold, interleaved, parser, stats,  # noqa: E402
+                     write_json)
 from roscom_opt import codegen  # noqa: E402
 from roscom_opt.fastcall import BoundFunction  # noqa: E402
 from roscom_opt.manifold import MAP_FORMS, unrolled_size  # noqa: E402
@@ -53,6 +57,7 @@ from roscom_opt.tangent import null_space_svd  # noqa: E402
 JOINTS = (2, 3, 5, 7, 10, 15, 20, 30, 40, 50)
 ROWS = (1, 2, 5, 10, 20, 35, 50, 70, 100)
 FIXED_ROWS, FIXED_JOINTS = 4, 7
+EXTRA = "50x10,arm7,circle"
 # What SafetyLayer._select_functions compiles for a velocity-level layer with the discrete map.
 LAYER_FUNCTIONS = ("discrete_velocity_map", "manifold_jacobian", "constraint_rows")
 DT, V_MAX = 0.01, 1.5
@@ -112,15 +117,30 @@ def map_inputs(m, q0, fn, seed=0):
             for i in range(fn.n_in())}
 
 
-def one_size(n, rows, args):
+def system(name: str):
+    """``JOINTSxROWS`` (a chain), or ``arm7`` / ``circle`` (BENCHMARKS.md's 7-joint arm, the paper's circle)."""
+    if name == "arm7":
+        return arm_manifold()
+    if name == "circle":
+        return circle_manifold()
+    n, rows = (int(v) for v in name.split("x"))
+    return chain_manifold(n, rows)
+
+
+def rebuilt(m, form):
+    return ro.ConstraintManifold(m.constraint_set, m.eta, m.risk, slack=m.slack.kind, slack_beta=m.slack.beta,
+                                 rank_tol=m.rank_tol, map_form=form)
+
+
+def one_size(name, args):
     t0 = time.perf_counter()
-    cs, q0 = chain_manifold(n, rows)
-    m = ro.ConstraintManifold(cs.constraint_set, 0.99, "none", map_form=args.form)
+    base, q0 = system(name)
+    m = rebuilt(base, args.form)
     fns = m.functions
     build_s = time.perf_counter() - t0
     instr = fns[LAYER_FUNCTIONS[0]].n_instructions()
     size = unrolled_size(m.n_rows, m.nz, m.tangent_dim)
-    entry = {"joints": n, "rows": m.n_rows, "tangent_dim": m.tangent_dim, "form": m.resolved_map_form,
+    entry = {"system": name, "joints": m.nq, "rows": m.n_rows, "tangent_dim": m.tangent_dim, "form": m.resolved_map_form,
              "instructions": instr, "unrolled_size": size, "build_s": build_s}
     layer = ro.SafetyLayer(m, DT, compiled=False, velocity_limit=V_MAX)
     entry["interpreted_command"], entry["interpreted_map"] = time_layer(layer, q0, args.budget, args.steps)
@@ -131,7 +151,7 @@ def one_size(n, rows, args):
         bound = {"this": BoundFunction(compiled, map_inputs(m, q0, compiled))}
         if size <= args.compare_max:
             other = "compact" if m.resolved_map_form == "unrolled" else "unrolled"
-            mo = ro.ConstraintManifold(cs.constraint_set, 0.99, "none", map_form=other)
+            mo = rebuilt(base, other)
             entry["other_form"] = {"form": other}
             entry["other_form"]["compile"], compiled_o = compile_measured(mo, root / "other")
             bound["other"] = BoundFunction(compiled_o, map_inputs(mo, q0, compiled_o))
@@ -209,21 +229,26 @@ def main(argv=None):
     ap.add_argument("--map-calls", type=int, default=3000, help="interleaved calls of each compiled map")
     ap.add_argument("--joints", default=",".join(map(str, JOINTS)))
     ap.add_argument("--rows", default=",".join(map(str, ROWS)))
+    ap.add_argument("--extra", default=EXTRA, help="further sizes JOINTSxROWS (issue 12's targets)")
     ap.add_argument("--plot", type=Path, default=None, help="PNG (default results/benchmarks/scaling.png)")
     args = ap.parse_args(argv)
     if args.quick:
         args.joints, args.rows, args.budget, args.steps, args.map_calls = "2,3", "1,2", 0.2, 200, 200
+        args.extra = ""
         args.compare_max = min(args.compare_max, 2000)
     results = {"fixed_rows": FIXED_ROWS, "fixed_joints": FIXED_JOINTS, "form": args.form,
-               "layer_functions": list(LAYER_FUNCTIONS), "compare_max": args.compare_max, "joints": [], "rows": []}
-    for family, sizes in (("joints", args.joints), ("rows", args.rows)):
+               "layer_functions": list(LAYER_FUNCTIONS), "compare_max": args.compare_max, "joints": [], "rows": [],
+               "extra": []}
+    for family, sizes in (("joints", args.joints), ("rows", args.rows), ("extra", args.extra)):
         print(f"--- vs {family} ---")
         print(f"{'n':>4} {'rows':>4} {'form':>8} {'instr':>8} {'la size':>9} {'interp cmd us':>13} "
               f"{'interp map us':>13} {'C map us':>9} {'gen s':>6} {'gcc s':>6} {'gcc MB':>7} {'C kB':>6} "
               f"{'other: gcc s':>12} {'MB':>6} {'map/this':>8}")
-        for size in [int(v) for v in sizes.split(",") if v]:
-            n, rows = (size, FIXED_ROWS) if family == "joints" else (FIXED_JOINTS, size)
-            e = one_size(n, rows, args)
+        for size in [v for v in sizes.split(",") if v]:
+            name = (f"{size}x{FIXED_ROWS}" if family == "joints" else f"{FIXED_JOINTS}x{size}" if family == "rows"
+                    else size)
+            e = one_size(name, args)
+            n, rows = e["joints"], e["rows"]
             results[family].append(e)
             c, o = e["compile"], e.get("other_form")
             other = (f"{o['compile']['gcc_s']:12.1f} {o['compile']['gcc_peak_mb']:6.0f} {o['ratio']:8.2f}" if o

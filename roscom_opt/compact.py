@@ -26,12 +26,15 @@ from .tangent import _PIVOT_FLOOR, POLAR_ITERATIONS, box_share_sym, cholesky_sol
 
 
 # A step of at most this many multiply-adds is unrolled SX (fastest); a larger one is MX, a loop:
-# gcc -O2 took over a minute on the 5050 multiply-adds of the SX step of 100 rows.
-STEP_UNROLLED_MAX = 1024
+# with the 5050 multiply-adds of 100 rows' step as SX, gcc -O2 took 104 s on 7 joints x 100 rows
+# (the layer's Functions, 903 MB); with that step as MX, 5 s.
+STEP_UNROLLED_MAX = 2500
 # A whole factorisation, solve or polar decomposition of at most this many multiply-adds is one
 # unrolled SX Function, emitted once and called wherever the map needs it: straight-line code is
-# the fastest, and split into Functions of this size gcc's time stays about linear in the total.
-KERNEL_UNROLLED_MAX = 16000
+# the fastest, but gcc's time grows faster than a function's size: with 16000 here, 7 joints x 35
+# rows took 54 s and 933 MB to compile (benchmarks/scaling.py), with 6000, 8 s and 189 MB; the
+# 7-joint arm's kernels (the largest its 4900-multiply-add polar step) stay unrolled either way.
+KERNEL_UNROLLED_MAX = 6000
 
 
 def _step_type(multiply_adds: int):

@@ -27,7 +27,7 @@ from .tangent import POLAR_ITERATIONS, DampedPseudoInverse, aligned_basis_sym, b
 
 RISKS = ("var", "cvar", "cantelli", "exact", "none")
 MAP_FORMS = ("auto", "unrolled", "compact")
-AUTO_UNROLLED_MAX = 4000
+AUTO_UNROLLED_MAX = 16000
 
 
 def unrolled_size(n_rows: int, nz: int, k: int) -> int:
