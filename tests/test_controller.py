@@ -255,3 +255,19 @@ def test_the_euler_maps_step_in_c_equals_the_interpreted_step(tmp_path, level):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
         np.testing.assert_allclose(compiled._s, interpreted._s, rtol=0, atol=1e-9)
         q, dq = integrate(level, q, dq, a, system.dt)
+
+
+@needs_cc
+@pytest.mark.skipif(shutil.which("nm") is None, reason="no nm (binutils)")
+def test_the_controller_has_no_writable_global_data(tmp_path):
+    """What makes one workspace per instance enough for threads: no static or global variable to share."""
+    folder = tmp_path / "globals"
+    c_step.write_controller(load_system(_system_file(tmp_path, "acceleration")), folder, "arm")
+    for source in ("arm_controller.c", "arm_functions.c", "arm_params.c"):
+        obj = folder / source.replace(".c", ".o")
+        subprocess.run(["cc", "-O2", "-c", source, "-o", obj.name], cwd=folder, check=True, capture_output=True)
+        table = subprocess.run(["nm", "-f", "sysv", str(obj)], capture_output=True, text=True, check=True).stdout
+        # .data.rel.ro holds const tables with pointers (the name tables): read-only once loaded.
+        writable = [line for line in table.splitlines() if "|" in line and line.split("|")[2].strip() in "bBdDcC"
+                    and not line.split("|")[-1].strip().startswith(".data.rel.ro")]
+        assert not writable, f"{source}: {writable}"
