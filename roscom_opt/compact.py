@@ -27,14 +27,18 @@ from .tangent import _PIVOT_FLOOR, POLAR_ITERATIONS, box_share_sym, cholesky_sol
 
 # A step of at most this many multiply-adds is unrolled SX (fastest); a larger one is MX, a loop:
 # with the 5050 multiply-adds of 100 rows' step as SX, gcc -O2 took 104 s on 7 joints x 100 rows
-# (the layer's Functions, 903 MB); with that step as MX, 5 s.
-STEP_UNROLLED_MAX = 2500
+# (the layer's Functions, 903 MB); with that step as MX, 5 s. With 2500 here, 70 rows' step
+# (2415, 360 kB of C) and a 5254-multiply-add solve kernel took 45 s (benchmarks/scaling.py).
+STEP_UNROLLED_MAX = 1024
 # A whole factorisation, solve or polar decomposition of at most this many multiply-adds is one
 # unrolled SX Function, emitted once and called wherever the map needs it: straight-line code is
 # the fastest, but gcc's time grows faster than a function's size: with 16000 here, 7 joints x 35
-# rows took 54 s and 933 MB to compile (benchmarks/scaling.py), with 6000, 8 s and 189 MB; the
-# 7-joint arm's kernels (the largest its 4900-multiply-add polar step) stay unrolled either way.
-KERNEL_UNROLLED_MAX = 6000
+# rows took 54 s and 933 MB to compile (benchmarks/scaling.py), with 6000, 8 s and 189 MB; with
+# 5000, 50 joints x 10 rows took 30.5 s, 320 kB of its C in two kernels of 4.8k and 5k.
+KERNEL_UNROLLED_MAX = 4000
+# The polar kernel's own limit: the 7-joint arm's is 4900 multiply-adds, and as MX products it
+# would cost the arm's map about 2 us more (the polar step is most of its arithmetic).
+POLAR_UNROLLED_MAX = 5000
 
 
 def _step_type(multiply_adds: int):
@@ -264,7 +268,7 @@ def _lower_product(A, B):
 def _polar(nz: int, k: int) -> ca.Function:
     """(projected N_prev) -> (its polar factor after POLAR_ITERATIONS Newton-Schulz steps, the defect).
 
-    Small (``KERNEL_UNROLLED_MAX``), unrolled SX in ``k x k``: with ``X_i = X_0 P_i``, every
+    Small (``POLAR_UNROLLED_MAX``), unrolled SX in ``k x k``: with ``X_i = X_0 P_i``, every
     ``M_i = 1.5 I - 0.5 X_i^T X_i`` is a polynomial in ``G_0 = X_0^T X_0``, so the iteration runs on
     ``G_{i+1} = M_i G_i M_i`` and ``P_{i+1} = P_i M_i``, and ``X_0`` is multiplied once at the end:
     the same iterates as ``X <- 1.5 X - 0.5 X X^T X`` up to round-off, in O(nz k^2 + k^3) instead of
@@ -272,7 +276,7 @@ def _polar(nz: int, k: int) -> ca.Function:
     The defect is measured on the result, ``max |N^T N - I|``, not taken from the recursion.
     """
     eye = ca.DM.eye(k)
-    small = 2 * nz * k * k + POLAR_ITERATIONS * 2 * k ** 3 <= KERNEL_UNROLLED_MAX
+    small = 2 * nz * k * k + POLAR_ITERATIONS * 2 * k ** 3 <= POLAR_UNROLLED_MAX
     X0 = (ca.SX if small else ca.MX).sym("X", nz, k)
     if small:
         G = _lower_product(X0.T, X0)

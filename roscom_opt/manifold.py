@@ -28,6 +28,7 @@ from .tangent import POLAR_ITERATIONS, DampedPseudoInverse, aligned_basis_sym, b
 RISKS = ("var", "cvar", "cantelli", "exact", "none")
 MAP_FORMS = ("auto", "unrolled", "compact")
 AUTO_UNROLLED_MAX = 16000
+JACOBIAN_UNROLLED_MAX = 10000
 
 
 def unrolled_size(n_rows: int, nz: int, k: int) -> int:
@@ -223,6 +224,8 @@ class ConstraintManifold:
                         [ca.jacobian(psi, ca.vertcat(q, x)) @ ca.vertcat(dq, dx)]))
         base_names = ["q", "s", "x", "p", "r"]
         T = ca.SX if self.resolved_map_form == "unrolled" else ca.MX
+        if T is ca.MX and user.jacobians.n_instructions() > JACOBIAN_UNROLLED_MAX:
+            user = _UserRows(user.e, _swept_jacobians(user.e, self.slack_rows.tolist(), self.slack), user.drift)
         if T is ca.MX:
             # Wrappers of the same Functions the maps call, so that a library holding several of them
             # compiles the user's rows once (gcc takes most of its time there on a large chain).
@@ -465,6 +468,43 @@ class _UserRows:
     e: ca.Function
     jacobians: ca.Function
     drift: ca.Function
+
+
+def _swept_jacobians(e: ca.Function, slack_rows: list[int], slack: Slack) -> ca.Function:
+    """``jacobians`` by algorithmic differentiation of ``e`` swept in a loop, one row (reverse mode) or
+    one variable (forward mode) a pass, whichever needs fewer passes.
+
+    The same exact derivatives as the symbolic Jacobian, to round-off; its code is one derivative of
+    the rows, not the whole Jacobian: on 50 joints x 10 rows of benchmarks/_common.chain_manifold the
+    symbolic Jacobian is 26k instructions that gcc -O2 needs 17 s for, and the layer's Functions
+    compiled in 29 s with it, 5 s with the sweep.
+    """
+    nq, nx, m = e.nnz_in(0), e.nnz_in(1), e.nnz_out(0)
+    # Only non-empty inputs go through the loop: CasADi's generated loop over an empty argument
+    # does pointer arithmetic on 0, which gcc warns about (and -Werror refuses).
+    kept = [i for i in range(4) if e.nnz_in(i)]
+    inner = [ca.SX.sym(e.name_in(i), e.size_in(i)) for i in kept]
+    full = [inner[kept.index(i)] if i in kept else ca.SX(*e.size_in(i)) for i in range(4)]
+    rows_fn = ca.Function("e_rows", inner, [e(*full)])
+    q, x, p, r = (ca.MX.sym(name, e.size_in(i)) for i, name in enumerate(("q", "x", "p", "r")))
+    args = [(q, x, p, r)[i] for i in kept]
+    wrt = [kept.index(0)] + ([kept.index(1)] if nx else [])
+    s = ca.MX.sym("s", len(slack_rows))
+    rows = rows_fn(*args)
+    if m <= nq + nx:
+        adjoint = rows_fn.reverse(1).map(m, "serial")(*args, rows, ca.DM.eye(m))
+        J_q, J_x = adjoint[wrt[0]].T, adjoint[wrt[1]].T if nx else ca.MX(m, 0)
+    else:
+        eye = ca.DM.eye(nq + nx)
+        seeds = [ca.DM.zeros(rows_fn.nnz_in(k), nq + nx) for k in range(len(kept))]
+        seeds[wrt[0]] = eye[:nq, :]
+        if nx:
+            seeds[wrt[1]] = eye[nq:, :]
+        J = rows_fn.forward(1).map(nq + nx, "serial")(*args, rows, *seeds)
+        J_q, J_x = J[:, :nq], J[:, nq:]
+    # The slack columns diag(h'(s)) on the slack rows, with the sparsity the symbolic Jacobian has.
+    columns = ca.MX(ca.Sparsity.triplet(m, len(slack_rows), slack_rows, list(range(len(slack_rows)))), slack.dh(s))
+    return ca.Function("jacobians", [q, s, x, p, r], [ca.horzcat(J_q, columns), J_x])
 
 
 def _clipped(u: ca.SX, nq: int, lo: ca.SX, hi: ca.SX) -> ca.SX:

@@ -153,3 +153,21 @@ def test_compact_form_compiled_equals_interpreted(tmp_path):
             for out in fn.name_out():
                 np.testing.assert_allclose(np.array(got[out]), np.array(expected[out]), rtol=1e-12, atol=1e-12,
                                            err_msg=f"{name}:{out}")
+
+
+@pytest.mark.parametrize("system", ["arm3", "arm7"])  # fewer rows than variables (reverse sweeps), more (forward)
+def test_swept_jacobians_equal_the_symbolic_ones(system, monkeypatch):
+    """A large Jacobian is derived in a loop of AD passes in the compact form; the numbers must not change."""
+    from roscom_opt import manifold
+    monkeypatch.setattr(manifold, "JACOBIAN_UNROLLED_MAX", 0)
+    cs, q0, x0, p0 = _systems()[system]
+    unrolled = ro.ConstraintManifold(cs, map_form="unrolled").functions
+    swept = ro.ConstraintManifold(cs, map_form="compact").functions
+    rng = np.random.default_rng(11)
+    for state in _states(ro.ConstraintManifold(cs), q0, x0, p0, rng, n=3):
+        for name in ("manifold_jacobian", "discrete_velocity_map", "acceleration_map"):
+            a, b = unrolled[name], swept[name]
+            got_a, got_b = a.call({k: state[k] for k in a.name_in()}), b.call({k: state[k] for k in b.name_in()})
+            for out in a.name_out():
+                np.testing.assert_allclose(np.array(got_b[out]), np.array(got_a[out]), rtol=1e-10, atol=1e-10,
+                                           err_msg=f"{name}:{out}")
