@@ -5,7 +5,7 @@ frames, a strictly feasible home pose): ``joints`` 2..50 with 4 rows, and ``rows
 joints; and ``--extra`` systems: 50 joints x 10 rows (a target of issue 12), BENCHMARKS.md's
 7-joint 15-row arm (``arm7``) and the paper's circle. Every system is built with ``map_form=--form``
 (default ``auto``: ``ConstraintManifold`` picks unrolled SX or compact MX linear algebra by size,
-``docs/architecture.md`` item 11). For each:
+``docs/architecture.md`` item 12). For each:
 
 - ``instructions``: the discrete velocity map's CasADi instruction count in its form (an MX
   Function counts its nodes, a call of a loop-form step as one: not comparable across forms);
@@ -15,7 +15,8 @@ joints; and ``--extra`` systems: 50 joints x 10 rows (a target of issue 12), BEN
 - ``compile``: from a cold start in a fresh folder, the Functions a velocity-level discrete
   ``SafetyLayer`` compiles (``LAYER_FUNCTIONS``): C generation, then the compiler exactly as
   ``roscom_opt.codegen.compile_shared`` runs it (``-O2 -fPIC -shared``), its wall time and its peak
-  resident memory (``ru_maxrss`` of the compiler's process tree, from ``os.wait4``);
+  resident memory (GNU ``/usr/bin/time -f %M``, the largest of the compiler's processes; without it
+  ``os.wait4``'s ``ru_maxrss``, an upper bound that includes this process's own size);
 - ``compiled_map``: the bare compiled map, bound once (``fastcall.BoundFunction``) and triggered on
   the home pose;
 - ``other_form``: for sizes whose ``unrolled_size`` is at most ``--compare-max`` (default 40000, the
@@ -61,6 +62,7 @@ EXTRA = "50x10,arm7,circle"
 # What SafetyLayer._select_functions compiles for a velocity-level layer with the discrete map.
 LAYER_FUNCTIONS = ("discrete_velocity_map", "manifold_jacobian", "constraint_rows")
 DT, V_MAX = 0.01, 1.5
+TIME = "/usr/bin/time" if os.access("/usr/bin/time", os.X_OK) else None
 
 
 def time_layer(layer, q0, budget_s, max_steps, seed=0):
@@ -93,16 +95,21 @@ def compile_measured(m, directory: Path):
     gen_s = time.perf_counter() - t0
     library = directory / "roscom_manifold.so"
     cmd = [codegen.find_compiler(), *codegen.CFLAGS, str(source), "-o", str(library), "-lm"]
+    report = directory / "peak_kb.txt"
+    # A child's ru_maxrss starts at its parent's peak (Linux keeps it across fork and exec), so this
+    # process's own size would be counted; GNU time, a small parent, reports cc1's peak instead.
+    timed = [TIME, "-f", "%M", "-o", str(report), *cmd] if TIME else cmd
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd)
+    proc = subprocess.Popen(timed)
     _, status, usage = os.wait4(proc.pid, 0)
     gcc_s = time.perf_counter() - t0
     if status != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed with status {status}")
+        raise RuntimeError(f"{' '.join(timed)} failed with status {status}")
+    peak_kb = float(report.read_text().split()[-1]) if TIME else usage.ru_maxrss
     loaded = codegen.load(library, [LAYER_FUNCTIONS[0]])[LAYER_FUNCTIONS[0]]
-    # ru_maxrss is in kB on Linux; wait4 reports the compiler's process tree (driver, cc1, as).
     return {"generate_s": gen_s, "gcc_s": gcc_s, "compile_functions_s": gen_s + gcc_s,
-            "gcc_peak_mb": usage.ru_maxrss / 1024, "c_bytes": source.stat().st_size}, loaded
+            "gcc_peak_mb": peak_kb / 1024, "peak_from": "/usr/bin/time" if TIME else "wait4 (an upper bound)",
+            "c_bytes": source.stat().st_size}, loaded
 
 
 def map_inputs(m, q0, fn, seed=0):

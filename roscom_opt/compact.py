@@ -1,16 +1,17 @@
-"""The maps' generic linear algebra as loops: CasADi MX nodes over small fixed-size SX steps.
+"""The maps' generic linear algebra in the compact form: MX calls of Functions emitted once.
 
 Unrolled into SX, the semi-definite Cholesky factorisations and their solves are O(m^3) and
 O(m^2 k) instructions of straight-line code and the polar iterations O(nz k^2), and gcc's time
-on one huge function grows faster than its size (``docs/architecture.md``, item 11). Here the
-same arithmetic is written so that the generated C is a loop whose body does not grow with the
-problem's cube:
+on one huge function grows faster than its size (``docs/architecture.md``, item 12). Here each
+factorisation, solve, projection and polar decomposition is a Function of its own, emitted once
+however often a map calls it, in one of two shapes by size:
 
-- the factorisation is a ``mapaccum`` over its ``m`` columns of one right-looking step on the
-  lower triangle of the Schur complement, kept with its current pivot at ``(0, 0)`` (the step
-  shifts it up and left and pads with zeros, so that one fixed-size step serves every column);
-- forward and back substitution are folds of one row each over the packed columns;
-- products are ``ca.mtimes`` on MX, which generate as sparse-aware loops.
+- small (``KERNEL_UNROLLED_MAX``, ``POLAR_UNROLLED_MAX``): unrolled SX, the fastest code;
+- large: a loop. The factorisation is a chain of calls of one right-looking step on the lower
+  triangle of the Schur complement, kept with its current pivot at ``(0, 0)`` (the step shifts it
+  up and left and pads with zeros, so that one fixed-size step serves every column); forward and
+  back substitution are chains of one row each over the packed columns; products are ``ca.mtimes``
+  on MX, which generate as sparse-aware loops. The steps are SX up to ``STEP_UNROLLED_MAX``.
 
 The rules are the unrolled ones (``tangent.py``): the pivot floor, the smallest-pivot damping of
 :class:`~roscom_opt.tangent.DampedPseudoInverse`, four Newton-Schulz iterations, the box share.
@@ -26,18 +27,18 @@ from .tangent import _PIVOT_FLOOR, POLAR_ITERATIONS, box_share_sym, cholesky_sol
 
 
 # A step of at most this many multiply-adds is unrolled SX (fastest); a larger one is MX, a loop:
-# with the 5050 multiply-adds of 100 rows' step as SX, gcc -O2 took 104 s on 7 joints x 100 rows
-# (the layer's Functions, 903 MB); with that step as MX, 5 s. With 2500 here, 70 rows' step
+# with the 5050 multiply-adds of 100 rows' step as SX, gcc -O2 took 96 s on 7 joints x 100 rows
+# (the layer's Functions, measured while writing this module); as MX, 5 s. With 2500 here, 70 rows' step
 # (2415, 360 kB of C) and a 5254-multiply-add solve kernel took 45 s (benchmarks/scaling.py).
 STEP_UNROLLED_MAX = 1024
 # A whole factorisation, solve or polar decomposition of at most this many multiply-adds is one
 # unrolled SX Function, emitted once and called wherever the map needs it: straight-line code is
 # the fastest, but gcc's time grows faster than a function's size: with 16000 here, 7 joints x 35
-# rows took 54 s and 933 MB to compile (benchmarks/scaling.py), with 6000, 8 s and 189 MB; with
+# rows took 54 s and 933 MB to compile (benchmarks/scaling.py), with 5000, 7 s and 190 MB; with
 # 5000, 50 joints x 10 rows took 30.5 s, 320 kB of its C in two kernels of 4.8k and 5k.
 KERNEL_UNROLLED_MAX = 4000
-# The polar kernel's own limit: the 7-joint arm's is 4900 multiply-adds, and as MX products it
-# would cost the arm's map about 2 us more (the polar step is most of its arithmetic).
+# The polar kernel's own limit: the 7-joint arm's is 4900 multiply-adds, most of its map's
+# arithmetic, which MX products run slower than straight-line code.
 POLAR_UNROLLED_MAX = 5000
 
 
