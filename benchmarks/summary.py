@@ -148,24 +148,25 @@ def training_table(doc):
 
 
 def scaling_table(doc):
+    """BENCHMARKS.md section 6: one table per family (joints, rows, extra sizes)."""
     r = doc["results"]
+    header = ["| system | form | linear-algebra multiply-adds | interpreted command | compiled map | build s | "
+              "compile s (gen s) | gcc peak MB | C kB | other form: compile s, peak MB, its map / this map |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     lines = []
-    for family in ("joints", "rows"):
-        lines += [f"| joints | rows | instructions | interpreted command | interpreted map | ns/instr | compiled command | compiled map | ns/instr | compile_functions s (gen s) | C kB |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
-        for e in r[family]:
-            c = e.get("compile")
-            lines.append(
-                f"| {e['joints']} | {e['rows']} | {e['instructions']} | {us(e['interpreted_command'])} | "
-                f"{us(e['interpreted_map'])} | {e['interpreted_ns_per_instruction']:.1f} | "
-                + (f"{us(e['compiled_command'])} | {us(e['compiled_map'])} | {e['compiled_ns_per_instruction']:.2f} | "
-                   f"{c['compile_functions_s']:.1f} ({c['generate_s']:.2f}) | {c['c_bytes'] / 1e3:.0f} |" if c else
-                   "not compiled | | | | |"))
+    for family in ("joints", "rows", "extra"):
+        lines += header
+        for e in r.get(family, []):
+            c, o = e["compile"], e.get("other_form")
+            other = (f"{o['form']}: {o['compile']['compile_functions_s']:.1f} s, {o['compile']['gcc_peak_mb']:.0f} MB, "
+                     f"{o['ratio']:.2f}x" if o else "")
+            lines.append(f"| {e['system']} | {e['form']} | {e['unrolled_size']} | {us(e['interpreted_command'])} | "
+                         f"{us(e['compiled_map'])} | {e['build_s']:.2f} | {c['compile_functions_s']:.1f} "
+                         f"({c['generate_s']:.2f}) | {c['gcc_peak_mb']:.0f} | {c['c_bytes'] / 1e3:.0f} | {other} |")
         lines.append("")
     fits = r["loglog_slopes_last4"]
     lines.append("Log-log slopes over the largest 4 sizes: " + "; ".join(
-        f"{k}: " + ", ".join(f"{kk} {vv:.2f}" for kk, vv in v.items()) if isinstance(v, dict) else f"{k} {v:.2f}"
-        for k, v in fits.items()))
+        f"{k}: " + ", ".join(f"{kk} {vv:.2f}" for kk, vv in v.items()) for k, v in fits.items()))
     return "\n".join(lines)
 
 

@@ -139,7 +139,7 @@ class ConstraintSet:
         return list(self._constraints)
 
     def tighten(self, eta: float | Mapping[str, float] = 0.99, risk: str = "cvar", slack: str = "square",
-                slack_beta: float = 10.0):
+                slack_beta: float = 10.0, map_form: str = "auto"):
         """Tighten every constraint to hold with probability ``eta``; see :class:`ConstraintManifold`."""
         from .manifold import ConstraintManifold
-        return ConstraintManifold(self, eta=eta, risk=risk, slack=slack, slack_beta=slack_beta)
+        return ConstraintManifold(self, eta=eta, risk=risk, slack=slack, slack_beta=slack_beta, map_form=map_form)

@@ -80,6 +80,9 @@ def test_slack_puts_state_on_manifold():
 def test_map_form_is_checked():
     with pytest.raises(ro.errors.InvalidParameterError, match="map_form"):
         ro.ConstraintManifold(circle_set(), map_form="loops")
+    with pytest.raises(ro.errors.InvalidParameterError, match="map_form"):
+        circle_set().tighten(0.99, map_form="loops")
+    assert circle_set().tighten(0.99, map_form="compact").resolved_map_form == "compact"
 
 
 def _states(m, q0, x0, p0, rng, n=4):
