@@ -164,7 +164,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--risk", choices=RISKS, default="cvar",
                    help="tightening when FILE.py defines `constraints` (default cvar); ignored for a `manifold`")
     c.add_argument("--example", default=None, metavar="FUNCTION",
-                   help="also write a standalone controller (main.c, Makefile) calling FUNCTION, one of "
+                   help="also write a driver (main.c, Makefile) that calls FUNCTION on inputs from stdin or times it, one of "
                         "velocity_map, acceleration_map, discrete_velocity_map, discrete_acceleration_map, "
                         "discrete_acceleration_start, manifold_constraint, manifold_jacobian, constraint_values, constraint_rows, "
                         "viability_rows")

@@ -444,7 +444,7 @@ class ConstraintManifold:
         return generate(self.functions.values(), directory, name)
 
     def write_c_example(self, directory, function: str = "velocity_map", name: str = "roscom_manifold"):
-        """Generated C plus a standalone controller example (``main.c``, ``Makefile``) in ``directory``."""
+        """Generated C plus a driver calling ``function`` (``main.c``, ``Makefile``) in ``directory``; a controller is ``roscom_opt.controller.write_controller``."""
         from .codegen import write_example
         return write_example(self.functions.values(), directory, function, name)
 

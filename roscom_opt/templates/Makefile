@@ -1,4 +1,4 @@
-# Builds the standalone controller example against the generated @NAME@.c.
+# Builds the one-Function driver (main.c) against the generated @NAME@.c; a controller is `roscom codegen --controller`.
 CC ?= cc
 CFLAGS ?= -O2 -Wall
 controller: main.c @NAME@.c @NAME@.h

@@ -1,4 +1,4 @@
-/* A controller-side caller of a roscom_opt generated Function.
+/* A driver of one roscom_opt generated Function (the C controller is `roscom codegen --controller`).
  *
  * Build: make            (see the Makefile beside this file)
  * Use:   ./controller < inputs.txt      reads every input of FN (its nonzeros, in the
