@@ -116,10 +116,10 @@ def test_codegen_help_explains_every_option_and_lists_the_functions(capsys):
     with pytest.raises(SystemExit):
         main(["codegen", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    for option in ("FILE.py", "--out", "--name", "--eta", "--risk", "--example"):
+    for option in ("FILE.py", "--out", "--name", "--eta", "--risk", "--example", "--controller"):
         assert len(text.split(f"{option} ")[-1].split("--")[0]) > 25, f"{option} has no help text"
     q = ca.SX.sym("q", 2)
     cs = ro.ConstraintSet(q)
     cs.add_inequality("floor", -q[1])
-    listed = text.split("calling FUNCTION, one of ")[1].split(" ")
+    listed = text.split("times it, one of ")[1].split(" ")
     assert {name.strip(",") for name in listed} == set(cs.tighten().functions)
