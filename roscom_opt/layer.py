@@ -132,7 +132,8 @@ class SafetyLayer:
                              "tracking_margin": 0.0, "cascade_restarts": 0}
         self._c = self._compile_step(compiled) if mode == "nullspace" and compiled is not False else None
         if self._c is None:
-            self._functions = self._select_functions(compiled)
+            # A null-space layer whose C step did not compile runs interpreted (warned once, above).
+            self._functions = self._select_functions(compiled if mode == "qp" else False)
             self._bind()
         else:
             self._bind_compiled_step()
@@ -160,16 +161,21 @@ class SafetyLayer:
             tracking_refresh=t.refresh if t else REFRESH,
             tracking_kappa=kappa, tracking_sigma=sigma)
 
-    def _compile_step(self, compiled) -> c_step.CompiledStep | None:
+    def _compiled(self, build, compiled):
+        """``build()`` (a compilation), or None with a warning where it fails and ``compiled`` is ``"auto"``."""
         try:
-            step = c_step.CompiledStep(self.manifold, self.level, self.discretisation, self.step_options())
+            result = build()
         except (CompilerNotFoundError, CodegenError) as exc:
             if compiled is True:
                 raise
             warnings.warn(f"safety layer runs on the interpreted CasADi path (slower): {exc}", RuntimeWarning)
             return None
         self.compiled = True
-        return step
+        return result
+
+    def _compile_step(self, compiled) -> c_step.CompiledStep | None:
+        return self._compiled(
+            lambda: c_step.CompiledStep(self.manifold, self.level, self.discretisation, self.step_options()), compiled)
 
     def _bind_compiled_step(self) -> None:
         """The compiled step's workspace, viewed in place; staging arrays for the inputs, bound once."""
@@ -201,15 +207,8 @@ class SafetyLayer:
         if compiled is False:
             return fns
         from .codegen import compile_functions
-        try:
-            loaded = compile_functions(fns)
-        except (CompilerNotFoundError, CodegenError) as exc:
-            if compiled is True:
-                raise
-            warnings.warn(f"safety layer runs on the interpreted CasADi path (slower): {exc}", RuntimeWarning)
-            return fns
-        self.compiled = True
-        return loaded
+        loaded = self._compiled(lambda: compile_functions(fns), compiled)
+        return fns if loaded is None else loaded
 
     def _bind(self) -> None:
         m = self.manifold

@@ -88,9 +88,10 @@ def test_missing_compiler_is_a_clear_error_and_the_layer_falls_back(monkeypatch,
     m = circle_set().tighten(0.99, "cvar")
     with pytest.raises(CompilerNotFoundError):
         ro.SafetyLayer(m, 0.01, compiled=True)
-    with pytest.warns(RuntimeWarning, match="interpreted"):
+    with pytest.warns(RuntimeWarning, match="interpreted") as record:
         layer = ro.SafetyLayer(m, 0.01, compiled="auto")
-    assert not layer.compiled
+    assert not layer.compiled and layer._c is None
+    assert sum("interpreted" in str(w.message) for w in record) == 1  # said once, not once per attempt
     layer.reset(np.array([-1.0, 0.0]))
     assert np.all(np.isfinite(layer.command([0.5], [-1.0, 0.0])))
 
