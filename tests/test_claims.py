@@ -1,5 +1,6 @@
 """Claims tables from a fake sweep folder: real files, real statistics, partial sweeps."""
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -82,7 +83,7 @@ def test_partial_sweep_counts_what_it_skips_and_decides_on_the_rest(fake_sweep):
     # only claims with both arms present
     assert {r["group"] for r in table["claims"]} == {"Fig. 7", "Noise std"}
     text = format_claims(table)
-    assert "roscom sweep configs/circle_atacom.toml --out" in text and "**reproduced**" in text
+    assert re.search(r"roscom sweep \S*configs/circle_atacom\.toml --out", text) and "**reproduced**" in text
     assert "| circle/roscom-ppo | 6 | 1 | 1 |" in text
 
 

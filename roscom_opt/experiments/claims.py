@@ -186,10 +186,10 @@ def sweep_command(record: Mapping[str, Any], folder: Path) -> str:
 
 
 def _short(path: str) -> str:
-    # Configs of this checkout read better as configs/NAME.toml than as an absolute path.
-    root = Path(__file__).resolve().parents[2]
+    # A config below the working folder (a checkout's configs/NAME.toml) reads better relative; the
+    # package's own location says nothing about where the user runs from (an installed copy).
     try:
-        return str(Path(path).resolve().relative_to(root))
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
     except ValueError:
         return path
 
