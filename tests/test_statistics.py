@@ -10,7 +10,7 @@ from roscom_opt.experiments.statistics import (
     fraction_at_least, hedges_correction, hedges_g, n_for_power, t_interval, verdict, welch, welch_p, wilson_interval,
 )
 
-ROSCOM_J = [23.21, 13.65, 17.77, 17.31, 23.2]   # results/circle, Fig. 7
+ROSCOM_J = [23.21, 13.65, 17.77, 17.31, 23.2]   # Fig. 7, the 5-seed Euler-map runs of 2026-12-13
 ATACOM_J = [14.0, 15.65, 15.43, 14.05, 14.08]
 
 
