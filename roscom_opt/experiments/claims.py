@@ -106,6 +106,14 @@ CLAIMS: list[Claim] = [
     *[Claim("Ablation", f"{label} earns the same final J as CVaR (within 10%)", "circle", label, "roscom-ppo",
             "J", "equal", 0.10, source="RESULTS.md")
       for label in ("roscom-var", "roscom-cantelli", "roscom-online", "roscom-qp")],
+    # Which of ROSCOM's two differences from ATACOM (the margin; nominal instead of measured parameters)
+    # does what: roscom-untightened has the second and not the first.
+    Claim("Ablation", "the margin lowers the training violation rate (CVaR against no margin)", "circle",
+          "roscom-ppo", "roscom-untightened", "train_violation_rate", "lower", source="theory"),
+    Claim("Ablation", "the margin lowers the final c_avg (CVaR against no margin)", "circle",
+          "roscom-ppo", "roscom-untightened", "c_avg", "lower", source="theory"),
+    Claim("Ablation", "without a margin, nominal parameters earn a higher final J than ATACOM's measured ones",
+          "circle", "roscom-untightened", "atacom-ppo", "J", "higher", source="RESULTS.md (the noise sweep)"),
     *_pair("Fig. 10", "ROSCOM-PPO has {direction} {metric} than ATACOM-PPO (Fig. 10; about 50% lower cost)",
            "air_hockey", "roscom-ppo", "atacom-ppo", _SAFETY),
     *[c for base, fig, limit in (("cpo", "Fig. 11", 25), ("pcpo", "Fig. 11", 25), ("cpo-d5", "Fig. 12", 5),

@@ -28,7 +28,7 @@ from typing import Any, Mapping
 from ..discrete import DISCRETISATIONS
 from ..errors import InvalidParameterError
 
-RISKS = ("cvar", "var", "cantelli", "exact")
+RISKS = ("cvar", "var", "cantelli", "exact", "none")  # "none": the ROSCOM layer without a margin (nominal parameters)
 NOISE_MODES = ("known", "online")
 LAYER_MODES = ("nullspace", "qp")
 ACTIVATIONS = ("relu", "tanh")
