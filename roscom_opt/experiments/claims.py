@@ -112,6 +112,8 @@ CLAIMS: list[Claim] = [
           "roscom-ppo", "roscom-untightened", "train_violation_rate", "lower", source="theory"),
     Claim("Ablation", "the margin lowers the final c_avg (CVaR against no margin)", "circle",
           "roscom-ppo", "roscom-untightened", "c_avg", "lower", source="theory"),
+    Claim("Ablation", "the margin earns a higher final J (CVaR against no margin)", "circle",
+          "roscom-ppo", "roscom-untightened", "J", "higher", source="RESULTS.md (the noise sweep)"),
     Claim("Ablation", "without a margin, nominal parameters earn a higher final J than ATACOM's measured ones",
           "circle", "roscom-untightened", "atacom-ppo", "J", "higher", source="RESULTS.md (the noise sweep)"),
     *_pair("Fig. 10", "ROSCOM-PPO has {direction} {metric} than ATACOM-PPO (Fig. 10; about 50% lower cost)",
