@@ -16,6 +16,7 @@ from roscom_opt.system_file import load_system
 
 ROOT = Path(__file__).resolve().parents[1]
 ARM = ROOT / "examples" / "three_link_arm.py"
+HOCKEY = ROOT / "examples" / "air_hockey_arm.py"
 ACCELERATION_OPTIONS = ('layer_options = {"dt": 0.01, "level": "acceleration", "velocity_limit": 2.0, '
                         '"acceleration_limit": 20.0, "K_c": 10.0, "K_v": 20.0}\n')
 needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
@@ -45,25 +46,34 @@ def _make(folder, target="controller"):
 
 
 @needs_cc
-@pytest.mark.parametrize("level", ["velocity", "acceleration"])
-def test_the_c_harness_runs_the_python_layer_for_1e5_steps(tmp_path, level):
-    """main.c (the shipped example, built -Wall -Wextra -Werror) against SafetyLayer, same start, same actions."""
-    folder = _controller(tmp_path, level)
+@pytest.mark.parametrize("case, steps", [("velocity", HARNESS_STEPS), ("acceleration", HARNESS_STEPS),
+                                         ("air_hockey", 20_000)])
+def test_the_c_harness_runs_the_python_layer_for_1e5_steps(tmp_path, case, steps):
+    """main.c (the shipped example, built -Wall -Wextra -Werror) against SafetyLayer, same start, same actions:
+    the 3-link arm at both levels, and the air-hockey arm's 16 rows with the puck as x and the table as p
+    (the compact form), for fewer steps."""
+    if case == "air_hockey":
+        folder = tmp_path / "hockey"
+        assert main(["codegen", str(HOCKEY), "--controller", str(folder), "--name", "hockey"]) == 0
+        system = load_system(HOCKEY)
+    else:
+        folder = _controller(tmp_path, case)
+        system = load_system(_system_file(tmp_path, case))
+    level = system.level
     binary = _make(folder)
-    system = load_system(_system_file(tmp_path, level))
     layer = system.layer()
     rng = np.random.default_rng(3)
     actions = rng.uniform(-1, 1, (ACTIONS, layer.action_dim))
     actions.tofile(folder / "actions.bin")
-    run = subprocess.run([str(binary), "--steps", str(HARNESS_STEPS), "--actions", "actions.bin", "--commands",
+    run = subprocess.run([str(binary), "--steps", str(steps), "--actions", "actions.bin", "--commands",
                           "commands.bin"], cwd=folder, capture_output=True, text=True, check=True)
-    assert f"{HARNESS_STEPS} steps" in run.stdout
-    from_c = np.fromfile(folder / "commands.bin").reshape(HARNESS_STEPS, layer.nq)
+    assert f"{steps} steps" in run.stdout
+    from_c = np.fromfile(folder / "commands.bin").reshape(steps, layer.nq)
 
     q, dq, x = system.q0.copy(), system.dq0.copy(), system.x0.copy()
     layer.reset(q, dq, x, system.p0)
     worst, moved = 0.0, 0.0
-    for k in range(HARNESS_STEPS):
+    for k in range(steps):
         u = layer.command(actions[k % ACTIONS], q, dq, x, system.dx0, system.p0)
         worst = max(worst, float(np.max(np.abs(u - from_c[k]))))
         moved = max(moved, float(np.max(np.abs(u))))
