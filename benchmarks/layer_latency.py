@@ -68,6 +68,7 @@ import numpy as np  # noqa: E402
 import roscom_opt as ro  # noqa: E402
 from _common import arm_manifold, circle_manifold, fmt, parser, percall, stats, write_json  # noqa: E402,F401
 from reference_step import ReferenceStep, UserConstraint  # noqa: E402
+from roscom_opt.layer import _stage as stage  # noqa: E402  (the layer's own staging, timed alone)
 
 DT = 0.01
 V_MAX, A_MAX = 1.5, 10.0
@@ -423,8 +424,7 @@ def breakdown(layer, q, p, number=2000):
     parts = {
         "command (total)": lambda: layer.command(a, q, dq, None, None, p),
         "C step (foreign call)": lambda: layer._c.step(ptr["alpha"], *pointers, ptr["command"]),
-        "action check + staging": lambda: layer._alpha.__setitem__(slice(None), np.asarray(a, dtype=float).reshape(
-            layer.action_dim)),
+        "action check + staging": lambda: stage(a, layer._alpha, "action"),
         "state staging": lambda: layer._stage_state(q, dq, None, None, p),
         "offsets copy": lambda: layer._c_offsets.__setitem__(slice(None), layer.manifold.offsets),
         "copy out": lambda: layer._command.copy(),

@@ -318,11 +318,11 @@ class SafetyLayer:
         """Joint command for the action ``alpha`` at the current state."""
         if not self._ready:
             raise StateError("call SafetyLayer.reset(q0) before command()")
+        if self._c is not None:
+            return self._compiled_command(alpha, q, dq, x, dx, p)
         a = np.asarray(alpha, dtype=float)
         if a.size != self.action_dim:
             raise ActionError(f"action must have {self.action_dim} elements, got shape {a.shape}")
-        if self._c is not None:
-            return self._compiled_command(a, q, dq, x, dx, p)
         np.multiply(a.reshape(self.action_dim), self.action_scale, out=self._alpha)
         if not np.isfinite(self._alpha).all():
             raise ActionError(f"action contains NaN or inf: {shown(a)}")
@@ -370,9 +370,9 @@ class SafetyLayer:
                 self._psi_prev += 0.5 * self.dt * moved
         return command
 
-    def _compiled_command(self, a: np.ndarray, q, dq, x, dx, p) -> np.ndarray:
+    def _compiled_command(self, alpha, q, dq, x, dx, p) -> np.ndarray:
         """One call of the compiled step; the action and the state staged in arrays bound once."""
-        _stage(a, self._alpha, "action")
+        _stage(alpha, self._alpha, "action")
         self._stage_state(q, dq, x, dx, p)
         self._c_offsets[:] = self.manifold.offsets  # an online noise estimate re-tightens in place
         ptr = self._pointers
