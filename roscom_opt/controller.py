@@ -97,7 +97,7 @@ class ControllerSource:
     # ---- the files -------------------------------------------------------------------------------
     def _substitute(self, text: str, source: str) -> str:
         m = self.manifold
-        sizes = [self.functions[i] for i in range(len(self.functions))]
+        sizes = self.functions
         values = {
             "@NAME@": self.name, "@VERSION@": _package_version(), "@SOURCE@": source, "@LEVEL@": self.level,
             "@DISCRETISATION@": self.discretisation, "@NQ@": str(m.nq), "@NX@": str(m.nx), "@NP@": str(m.np),
@@ -249,7 +249,6 @@ class CompiledStep:
 
     def __init__(self, manifold, level: str, discretisation: str, options: StepOptions, directory=None):
         source = ControllerSource(manifold, level, discretisation, self.NAME)
-        self.source = source
         library = _compile(source, directory)
         self._lib = lib = ctypes.CDLL(str(library))
         prefix = self.NAME
