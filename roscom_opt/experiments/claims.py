@@ -116,7 +116,8 @@ CLAIMS: list[Claim] = [
           "roscom-ppo", "roscom-untightened", "J", "higher", source="RESULTS.md (the noise sweep)"),
     Claim("Ablation", "without a margin, nominal parameters earn a higher final J than ATACOM's measured ones",
           "circle", "roscom-untightened", "atacom-ppo", "J", "higher", source="RESULTS.md (the noise sweep)"),
-    *_pair("Fig. 10", "ROSCOM-PPO has {direction} {metric} than ATACOM-PPO (Fig. 10; about 50% lower cost)",
+    # Fig. 10's own words are "about 50% lower cost" and a higher reward; the table's relative column gives the size.
+    *_pair("Fig. 10", "ROSCOM-PPO has {direction} {metric} than ATACOM-PPO (Fig. 10)",
            "air_hockey", "roscom-ppo", "atacom-ppo", _SAFETY),
     *[c for base, fig, limit in (("cpo", "Fig. 11", 25), ("pcpo", "Fig. 11", 25), ("cpo-d5", "Fig. 12", 5),
                                  ("pcpo-d5", "Fig. 12", 5))
