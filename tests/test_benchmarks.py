@@ -156,6 +156,18 @@ def test_env_throughput(tmp_path):
     assert "skipped" in res["roscom/NoSuchTask-v0"]  # a task that cannot be built is reported, not fatal
 
 
+def test_epoch_overheads(tmp_path):
+    res, _ = _run("epoch_overheads", tmp_path, "--envs", "circle")
+    circle = res["circle"]
+    assert set(circle["build"]) == {"roscom-ppo", "atacom-ppo", "cpo"}
+    assert all(b["median_s"] > 0 and b["n"] == 2 for b in circle["build"].values())
+    copies = circle["info_copy"]
+    for k in ("wrapped_step", "deepcopy_info", "deepcopy_info_without_safety"):
+        _finite_stats(copies[k])
+        assert copies[k]["n"] == 100
+    assert 0 < copies["copy_share_of_step"] and copies["safety_share_of_step"] < copies["copy_share_of_step"]
+
+
 @pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None, reason="needs stable-baselines3")
 def test_training_throughput(tmp_path):
     res, _ = _run("training_throughput", tmp_path)
