@@ -123,10 +123,16 @@ CLAIMS: list[Claim] = [
                                  ("pcpo-d5", "Fig. 12", 5))
       for c in _pair(fig, f"ROSCOM-PPO has {{direction}} {{metric}} than {base.upper()} at cost limit {limit}",
                      "air_hockey", "roscom-ppo", base, _SAFETY)],
-    # Issue 13: the effect of the discretisation on learning (no claim of the paper; "equal" within 10%).
-    *[Claim("Discretisation", f"{new} learns the same final J as {old} (within 10%)", "air_hockey", new, old, "J",
-            "equal", 0.10, source="issue 13")
-      for new, old in (("roscom-ppo", "roscom-euler"), ("atacom-ppo", "atacom-euler"))],
+    # Fig. 10 again on the paper's own continuous-time map, which the paper's numbers came from.
+    *_pair("Fig. 10 (Euler map)", "ROSCOM-PPO has {direction} {metric} than ATACOM-PPO, both on the Euler map",
+           "air_hockey", "roscom-euler", "atacom-euler", _SAFETY),
+    # Issue 13: the effect of the discretisation on learning (no claim of the paper; "equal" within 10%),
+    # and on the training episodes' safety, which the discrete map exists for (docs/math.md).
+    *[c for new, old in (("roscom-ppo", "roscom-euler"), ("atacom-ppo", "atacom-euler"))
+      for c in (Claim("Discretisation", f"{new} learns the same final J as {old} (within 10%)", "air_hockey", new,
+                      old, "J", "equal", 0.10, source="issue 13"),
+                Claim("Discretisation", f"{new} (discrete map) violates less often in training than {old}",
+                      "air_hockey", new, old, "train_violation_rate", "lower", source="docs/math.md"))],
     *[c for std, (r, a) in NOISE_ARMS.items()
       for c in _pair("Noise std", f"at noise std {std}: ROSCOM-PPO has {{direction}} {{metric}} than ATACOM-PPO",
                      "circle", r, a, (("c_avg", "lower"), ("violation_rate", "lower"), ("J", "higher")),
