@@ -104,6 +104,9 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--export", type=Path, default=None, metavar="DIR",
                    help="copy the small outputs (each run's metrics.csv, summary.json, config.json, as the run "
                         "completes; sweep.json; at the end plots/) to DIR, e.g. results/<name>")
+    w.add_argument("--allow-dirty", action="store_true",
+                   help="start even though the checkout has uncommitted code or config changes, or its code is "
+                        "not the installed package (the runs cannot name their commit: exploratory)")
 
     d = sub.add_parser("demo", help="train ROSCOM-PPO and ATACOM-PPO on the circle and compare them")
     d.add_argument("--total-steps", type=int, default=DEMO_TOTAL_STEPS,
@@ -221,7 +224,7 @@ def _sweep(args, parser: argparse.ArgumentParser) -> int:
         return 0
     try:
         result = run_sweep(spec, sweep_dir, backend=args.backend, workers=args.workers, address=args.address,
-                           export=args.export)
+                           export=args.export, allow_dirty=args.allow_dirty)
     except SweepInterrupted as exc:
         print(f"roscom: sweep interrupted ({signal.Signals(exc.signum).name}); the stopped runs keep their "
               f"checkpoints: run the same command again to resume them", file=sys.stderr)

@@ -23,6 +23,7 @@ from typing import Any, Callable, Mapping, Sequence
 from ..errors import InvalidParameterError
 from .backends import BACKENDS, import_ray, run_local, run_ray
 from .checkpoints import run_state
+from .provenance import capture, refuse_unclean
 from .config import TrainConfig
 from .sweep_config import RunSpec, SweepSpec, default_sweep_dir, load_sweep
 from .sweep_record import SweepBook, format_sweep, run_outcome
@@ -75,7 +76,8 @@ def plan_sweep(spec: SweepSpec, sweep_dir: str | Path) -> list[tuple[RunSpec, st
 
 def run_sweep(spec: SweepSpec | str | Path | Sequence[str | Path], sweep_dir: str | Path | None = None, *,
               backend: str = "local", workers: int | None = None, address: str | None = None,
-              log: Callable[[str], None] | None = log_stdout, export: str | Path | None = None) -> SweepResult:
+              log: Callable[[str], None] | None = log_stdout, export: str | Path | None = None,
+              allow_dirty: bool = False) -> SweepResult:
     """Run every run of the grid that has not completed; write ``sweep.json``; return the record.
 
     ``backend``: ``"local"`` (a process pool of ``workers`` processes, default ``os.cpu_count()``)
@@ -85,6 +87,11 @@ def run_sweep(spec: SweepSpec | str | Path | Sequence[str | Path], sweep_dir: st
     a long sweep's finished runs can be committed while it goes on. A failed run is recorded and the others go
     on; Ctrl-C or SIGTERM stops the running runs gracefully (each keeps its checkpoint), records
     them as interrupted and raises :class:`~.backends.SweepInterrupted`.
+
+    Run it from the checkout whose code is installed: a checkout with uncommitted changes to its code or
+    configs, or whose code is not the installed package, is refused (:class:`InvalidParameterError`) unless
+    ``allow_dirty``, so that every run can name its commit (:mod:`.provenance`; each invocation's record is
+    kept in ``sweep.json``). Outside any git checkout the runs record no commit.
     """
     if not isinstance(spec, SweepSpec):
         spec = load_sweep(spec)
@@ -96,6 +103,9 @@ def run_sweep(spec: SweepSpec | str | Path | Sequence[str | Path], sweep_dir: st
         raise InvalidParameterError("an address is for the ray backend (--backend ray)")
     if backend == "ray":
         import_ray()  # fail before touching the folder
+    source = capture()
+    if source["git_sha"] is not None and not allow_dirty:
+        refuse_unclean(source)
     sweep_dir = Path(sweep_dir) if sweep_dir is not None else default_sweep_dir(spec)
     plan = plan_sweep(spec, sweep_dir)
     # Seed-major order: a sweep cut short has every algorithm on its first seeds.
@@ -103,7 +113,7 @@ def run_sweep(spec: SweepSpec | str | Path | Sequence[str | Path], sweep_dir: st
                   key=lambda item: (spec.tasks.index(item[0].env), spec.seeds.index(item[0].seed)))
     workers = workers or os.cpu_count() or 1
     sweep_dir.mkdir(parents=True, exist_ok=True)
-    book = SweepBook(spec, sweep_dir, backend, workers, export)
+    book = SweepBook(spec, sweep_dir, backend, workers, export, source)
     for run, state in plan:
         if state == "completed":
             book.by_key[run.key].update({**run_outcome(run.run_dir(sweep_dir), "skipped")})

@@ -27,7 +27,8 @@ def _now() -> str:
 class SweepBook:
     """The sweep's record, ``sweep.json``, rewritten after every change."""
 
-    def __init__(self, spec: SweepSpec, sweep_dir: Path, backend: str, workers: int, export: Path | None = None):
+    def __init__(self, spec: SweepSpec, sweep_dir: Path, backend: str, workers: int, export: Path | None = None,
+                 provenance: Mapping[str, Any] | None = None):
         self.spec = spec
         self.sweep_dir = sweep_dir
         #: Where each finished run's small files are copied as it completes (``export_run``), if anywhere.
@@ -35,7 +36,8 @@ class SweepBook:
         self.started = time.perf_counter()
         self.wall_started = time.time() - 1.0
         self.data: dict[str, Any] = {
-            "format": 1, **spec.to_dict(), "backend": backend, "workers": workers, "started": _now(),
+            "format": 1, **spec.to_dict(), "backend": backend, "workers": workers, "provenance": provenance,
+            "started": _now(),
             "updated": _now(), "finished": None, "wall_time_s": 0.0, "counts": {},
             "runs": [{"key": r.key, "env": r.env, "algorithm": r.label, "algo": r.config["algo"], "seed": r.seed,
                       "run_dir": str(r.run_dir(".")), "status": "pending"} for r in spec.runs],
@@ -44,7 +46,7 @@ class SweepBook:
         try:  # earlier invocations on this folder (a restarted sweep): when and how they ended
             old = json.loads((sweep_dir / SWEEP_FILE).read_text())
             self.data["history"] = [*old.get("history", []), {k: old.get(k) for k in (
-                "name", "backend", "workers", "started", "finished", "wall_time_s", "counts")}]
+                "name", "backend", "workers", "provenance", "started", "finished", "wall_time_s", "counts")}]
         except (OSError, ValueError, AttributeError):
             self.data["history"] = []
 
@@ -98,7 +100,7 @@ def read_sweep(sweep_dir: str | Path) -> dict[str, Any]:
 
 
 #: What :func:`export_sweep` copies of each run: the small, commit-worthy files.
-EXPORT_FILES = ("metrics.csv", "summary.json", "config.json")
+EXPORT_FILES = ("metrics.csv", "summary.json", "config.json", "provenance.json")
 
 
 def export_run(sweep_dir: str | Path, run_dir: str, dest: str | Path, files: Sequence[str] = EXPORT_FILES) -> list[Path]:

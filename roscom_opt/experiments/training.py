@@ -15,7 +15,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import signal
-import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -32,10 +31,11 @@ from .evaluation import evaluate_config, format_summary
 from .files import save_model_atomic, write_json
 from .metrics import EpochMetricsCallback, MetricsWriter, aggregate, inequality_names
 from .plots import plot_runs
+from .provenance import PROVENANCE_FILE, append_segment, capture, now, summarise
 from .registry import algorithm_spec, env_spec
 
 ARTIFACTS = ("model.zip", "metrics.csv", "summary.json", "config.json", "learning_curve.png", "evaluation.json",
-             CHECKPOINT, CHECKPOINT_INFO)
+             CHECKPOINT, CHECKPOINT_INFO, PROVENANCE_FILE)
 
 
 # -- runs ---------------------------------------------------------------------------------
@@ -90,11 +90,12 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, progress: b
     for name in existing:
         (run_dir / name).unlink()
     write_json(run_dir / "config.json", config.to_dict())
+    segments = append_segment(run_dir, capture())
     if log is not None:
         log(f"training {config.algo} on {config.env} (seed {config.seed}): {config.n_rollouts} epochs x "
             f"{config.n_steps} steps -> {run_dir}")
     writer = MetricsWriter(run_dir / "metrics.csv")
-    return _learn(config, run_dir, model, session, writer, None, started, progress, plot, log)
+    return _learn(config, run_dir, model, session, writer, None, segments, started, progress, plot, log)
 
 
 def resume(run_dir: str | Path, *, progress: bool | None = None, plot: bool = True,
@@ -130,10 +131,11 @@ def resume(run_dir: str | Path, *, progress: bool | None = None, plot: bool = Tr
     model.set_random_seed(config.seed + state["epoch"])
     # Last, once everything else has loaded: this cuts the rows the checkpoint does not cover.
     writer, rows = MetricsWriter.resume(run_dir / "metrics.csv", state["epoch"])
+    segments = append_segment(run_dir, capture())
     if log is not None:
         log(f"resuming {config.algo} on {config.env} (seed {config.seed}) at epoch {state['epoch']}/"
             f"{config.n_rollouts} ({state['env_steps']} steps) -> {run_dir}")
-    return _learn(config, run_dir, model, session, writer, (state, rows), started, progress, plot, log)
+    return _learn(config, run_dir, model, session, writer, (state, rows), segments, started, progress, plot, log)
 
 
 def _start_clock(config: TrainConfig) -> float:
@@ -165,10 +167,11 @@ def _open_session(config: TrainConfig) -> _Session:
 
 
 def _learn(config: TrainConfig, run_dir: Path, model, session: _Session, writer: MetricsWriter,
-           resumed: tuple[dict, list[dict]] | None, started: float, progress: bool | None, plot: bool,
-           log: Callable[[str], None] | None) -> TrainResult:
+           resumed: tuple[dict, list[dict]] | None, segments: list[dict], started: float, progress: bool | None,
+           plot: bool, log: Callable[[str], None] | None) -> TrainResult:
     """``model.learn`` up to the config's total steps with the metrics and checkpoint callbacks, then
-    the final evaluation, summary and plot; the interrupted or failed summary if it does not get there."""
+    the final evaluation, summary and plot; the interrupted or failed summary if it does not get there.
+    ``segments``: the run's provenance records so far (:mod:`.provenance`), this start's last."""
     algo = algorithm_spec(config.algo)
     callback = EpochMetricsCallback(writer, lambda: algo.make_env(config), config.gamma,
                                     config.epoch_eval_episodes, config.evaluation_seed, session.violation_names,
@@ -210,6 +213,7 @@ def _learn(config: TrainConfig, run_dir: Path, model, session: _Session, writer:
             if status != "completed":
                 summary["checkpoint_epoch"] = checkpoints.epoch
                 summary["wall_time_s"] = train_time
+                summary["provenance"] = summarise(segments, now())
                 write_json(run_dir / "summary.json", summary)
 
         final = evaluate_config(model, config, config.eval_episodes, violation_names=session.violation_names)
@@ -218,7 +222,7 @@ def _learn(config: TrainConfig, run_dir: Path, model, session: _Session, writer:
     summary.update({f"train_{k}": train_all[k] for k in ("c_avg", "c_max", "violation_rate", "R", "episodes")})
     summary["wall_time_s"] = previous_time + time.perf_counter() - started
     summary["eval_seed"] = config.evaluation_seed
-    summary["versions"] = _versions()
+    summary["provenance"] = summarise(segments, now())
     write_json(run_dir / "summary.json", summary)
     if plot:
         plot_runs([run_dir], run_dir / "learning_curve.png", title=f"{config.algo} on {config.env}")
@@ -293,16 +297,6 @@ def _sigterm_as_interrupt():
         yield
     finally:
         signal.signal(signal.SIGTERM, restore)
-
-
-def _versions() -> dict[str, str]:
-    import stable_baselines3
-    import torch
-
-    from .. import __version__
-
-    return {"roscom_opt": __version__, "stable_baselines3": stable_baselines3.__version__,
-            "torch": torch.__version__, "gymnasium": gym.__version__, "python": sys.version.split()[0]}
 
 
 __all__ = ["TrainResult", "TrainingInterrupted", "default_run_dir", "read_run_config", "resume", "tensorboard_logger",
