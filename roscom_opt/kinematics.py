@@ -169,14 +169,21 @@ class UrdfTree:
         chain = self._path(link_name)
         poses = self.frame_poses(q_sym, tuple(j.child for j in chain) + (link_name,))
         position = _point(poses[link_name], point, link_name, self.source)
-        angular = ca.SX.zeros(3, self.n_joints)
+        jacobian = ca.SX.zeros(6, self.n_joints)
         for joint in chain:
-            if joint.type in ("revolute", "continuous"):
-                # The joint turns its child about the axis, which the turn leaves fixed: in world
-                # axes it is the child's rotation applied to the axis.
-                column, gain = self._drive(joint)
-                angular[:, column] += gain * ca.mtimes(poses[joint.child][:3, :3], ca.DM(joint.axis))
-        return ca.vertcat(ca.jacobian(position, q_sym), angular)
+            if not joint.is_movable:
+                continue
+            # The joint moves its child along or about the axis, which the motion leaves fixed:
+            # in world axes it is the child's rotation applied to the axis.
+            child = poses[joint.child]
+            axis = ca.mtimes(child[:3, :3], ca.DM(joint.axis))
+            column, gain = self._drive(joint)
+            if joint.type == "prismatic":
+                jacobian[:3, column] += gain * axis
+            else:
+                jacobian[:3, column] += gain * ca.cross(axis, position - child[:3, 3])
+                jacobian[3:, column] += gain * axis
+        return jacobian
 
     def _path(self, link_name: str) -> list[Joint]:
         """The joints from the root to ``link_name``, root first."""
