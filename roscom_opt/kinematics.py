@@ -167,7 +167,7 @@ class UrdfTree:
         is taken as still.
         """
         chain = self._path(link_name)
-        poses = self.frame_poses(q_sym, tuple(j.child for j in chain) + (link_name,))
+        poses = self.frame_poses(q_sym, tuple(j.child for j in chain if j.is_movable) + (link_name,))
         position = _point(poses[link_name], point, link_name, self.source)
         jacobian = ca.SX.zeros(6, self.n_joints)
         for joint in chain:
@@ -177,7 +177,7 @@ class UrdfTree:
             # in world axes it is the child's rotation applied to the axis.
             child = poses[joint.child]
             axis = ca.mtimes(child[:3, :3], ca.DM(joint.axis))
-            column, gain = self._drive(joint)
+            column, gain, _ = self._drive(joint)
             if joint.type == "prismatic":
                 jacobian[:3, column] += gain * axis
             else:
@@ -194,16 +194,15 @@ class UrdfTree:
             link_name = path[-1].parent
         return path[::-1]
 
-    def _drive(self, joint: Joint) -> tuple[int, float]:
-        """The index in ``q`` that moves ``joint``, and the joint's rate per unit of it."""
+    def _drive(self, joint: Joint) -> tuple[int, float, float]:
+        """The index in ``q`` that moves ``joint``: its angle is ``gain * q[index] + offset``."""
         if joint.mimic is None:
-            return self._index[joint.name], 1.0
-        return self._index[joint.mimic.joint], joint.mimic.multiplier
+            return self._index[joint.name], 1.0, 0.0
+        return self._index[joint.mimic.joint], joint.mimic.multiplier, joint.mimic.offset
 
     def _angle(self, q_sym: ca.SX, joint: Joint):
-        if joint.mimic is None:
-            return q_sym[self._index[joint.name]]
-        return joint.mimic.multiplier * q_sym[self._index[joint.mimic.joint]] + joint.mimic.offset
+        index, gain, offset = self._drive(joint)
+        return q_sym[index] if joint.mimic is None else gain * q_sym[index] + offset
 
     def _check_link(self, link_name: str) -> None:
         if link_name not in self._parent_joint and link_name != self.root_link:
