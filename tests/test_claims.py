@@ -1,5 +1,6 @@
 """Claims tables from a fake sweep folder: real files, real statistics, partial sweeps."""
 import json
+import math
 import re
 import subprocess
 import sys
@@ -10,9 +11,10 @@ import pytest
 from scipy import stats
 
 from roscom_opt.experiments.claims import (
-    CLAIMS, Claim, ClaimsInputError, circle_reach_threshold, claims_table, collect_runs, format_claims, write_claims,
+    CLAIMS, LOOKS, Claim, ClaimsInputError, circle_reach_threshold, claims_table, collect_runs, format_claims, write_claims,
 )
 from roscom_opt.experiments.config import TrainConfig
+from roscom_opt.experiments.statistics import holm, tost
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -166,7 +168,8 @@ def test_the_script_writes_markdown_and_json(fake_sweep, tmp_path):
 
 def test_write_claims_keep_empty_lists_every_claim(fake_sweep, tmp_path):
     _, js, table = write_claims([fake_sweep], tmp_path / "all", keep_empty=True)
-    assert len(table["claims"]) == len(CLAIMS)
+    extra_looks = sum(len(LOOKS[c.group][1]) - 1 for c in CLAIMS if c.group in LOOKS)  # a row per look
+    assert len(table["claims"]) == len(CLAIMS) + extra_looks
     missing = next(r for r in table["claims"] if r["b"] == "cpo")
     assert missing["verdict"] == "inconclusive at n=6/0"
     assert json.loads(js.read_text())["alpha"] == 0.05
@@ -183,3 +186,77 @@ def test_the_air_hockey_power_sweep_runs_every_arm_the_air_hockey_claims_name():
     assert by_label["cpo-d5"]["cost_limit"] == 5.0 and by_label["roscom-ppo"]["epoch_eval_episodes"] == 1
     named = {arm for c in CLAIMS if c.env == "air_hockey" for arm in (c.a, c.b)}
     assert named == set(by_label)
+
+
+def test_each_metric_gets_its_test_and_the_verdict_uses_the_holm_adjusted_p(fake_sweep):
+    table = claims_table(collect_runs([fake_sweep]))
+    rows = [r for r in table["claims"] if r["group"] == "Fig. 7"]
+    tests = {r["metric"]: r["test"] for r in rows}
+    assert tests == {"c_avg": "welch", "J": "welch", "violation_rate": "permutation", "reach": "fisher",
+                     "train_c_avg": "welch", "train_violation_rate": "permutation"}
+    adjusted = dict(zip([r["metric"] for r in rows], holm([r["p"] for r in rows])))
+    for row in rows:  # the fake runs have no training metrics: NaN p, left out of the family's m
+        assert row["p_adjusted"] == pytest.approx(adjusted[row["metric"]], nan_ok=True)
+        assert row["p_adjusted"] >= row["p"] or math.isnan(row["p"])
+    violations = _row(table, "violation_rate")
+    ref = stats.permutation_test(([0.0] * 6, [0.1 * s for s in range(6)]), lambda x, y: np.mean(x) - np.mean(y),
+                                 permutation_type="independent", n_resamples=np.inf)
+    assert violations["test_detail"]["exact"] is True  # C(12, 6) = 924 <= 1e5 relabellings: enumerated
+    assert violations["p"] == pytest.approx(ref.pvalue, rel=1e-12)
+    reach = _row(table, "reach")
+    assert reach["p"] == pytest.approx(stats.fisher_exact([[3, 3], [0, 6]]).pvalue, rel=1e-9)
+
+
+def test_a_raw_p_below_alpha_is_not_reproduced_when_holm_lifts_it(fake_sweep):
+    runs = collect_runs([fake_sweep])
+    claim = Claim("Test", "ROSCOM has a higher J", "circle", "roscom-ppo", "atacom-ppo", "J", "higher")
+    alone = claims_table(runs, [claim], sizes=[], looks={})["claims"][0]
+    padded = claims_table(runs, [claim] + [Claim("Test", f"filler {k}", "circle", "roscom-ppo", "atacom-ppo", "c_avg",
+                                                 "equal", 0.01 * (k + 1)) for k in range(4)], sizes=[], looks={})
+    row = padded["claims"][0]
+    assert row["p"] == alone["p"] and row["p_adjusted"] > row["p"]
+    if row["p"] < 0.05 <= row["p_adjusted"]:
+        assert row["verdict"].startswith("inconclusive")
+
+
+def test_equal_margins_are_a_fraction_of_the_roscom_atacom_gap_and_report_the_tost_p(fake_sweep):
+    runs = collect_runs([fake_sweep])
+    claim = Claim("Test", "same cost", "circle", "roscom-ppo", "atacom-ppo", "c_avg", "equal", 0.5)
+    row = claims_table(runs, [claim], sizes=[], looks={})["claims"][0]
+    gap = abs(np.mean(ROSCOM["c_avg"]) - np.mean(ATACOM["c_avg"]))
+    assert row["test"] == "tost" and row["margin"] == pytest.approx(0.5 * gap)
+    assert row["p"] == pytest.approx(tost(ROSCOM["c_avg"], ATACOM["c_avg"], 0.5 * gap).p)
+    assert row["verdict"] == "refuted"  # the arms differ by the whole gap, twice the margin
+    assert row["margin_for_80pct_power"] > 0
+
+
+def test_a_group_extended_after_a_look_is_reported_at_each_look(fake_sweep):
+    runs = collect_runs([fake_sweep])
+    table = claims_table(runs, [c for c in CLAIMS if c.group == "Fig. 7"], sizes=[],
+                         looks={"Fig. 7": (0.03, ((0, 1, 2), None))})
+    looks = {r["look"] for r in table["claims"]}
+    assert looks == {"look 1 of 2: seeds 0-2", "look 2 of 2: every seed"}
+    first = [r for r in table["claims"] if r["look"].startswith("look 1")]
+    assert all(r["alpha"] == 0.03 for r in first)
+    assert all(r["welch"]["n_a"] == 3 for r in first if r["metric"] in ("J", "c_avg", "violation_rate"))
+    assert "## Fig. 7 (look 1 of 2: seeds 0-2)" in format_claims(table)
+
+
+def test_sizes_place_the_papers_figure_against_a_bootstrap_interval(tmp_path):
+    folder = tmp_path / "ah"
+    for seed in range(5):
+        _run(folder, "air_hockey", "roscom-ppo", seed, train_c_avg=[1e-7, 2e-7, 0.0, 1.5e-7, 1e-7][seed])
+        _run(folder, "air_hockey", "atacom-ppo", seed, train_c_avg=[2e-6, 1e-6, 3e-6, 2e-6, 1.5e-6][seed])
+    table = claims_table(collect_runs([folder]), [], looks={})
+    size = next(s for s in table["sizes"] if s["b"] == "atacom-ppo")
+    assert size["ratio"] == pytest.approx(5.5e-7 / 9.5e-6) and size["paper_lies"] == "above"
+    assert size["ci_low"] <= size["ratio"] <= size["ci_high"] and "## The paper's sizes" in format_claims(table)
+
+
+def test_runs_of_one_arm_that_ran_different_commits_are_not_pooled(tmp_path):
+    folder = tmp_path / "mixed"
+    for seed, sha in ((0, "a" * 40), (1, "b" * 40)):
+        _run(folder, "circle", "roscom-ppo", seed, J=1.0 + seed, provenance={"git_sha": sha, "git_dirty": False})
+    with pytest.raises(ClaimsInputError, match="different code"):
+        collect_runs([folder])
+    assert len(collect_runs([folder], pool_commits=True).arms[("circle", "roscom-ppo")]) == 2

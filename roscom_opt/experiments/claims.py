@@ -39,7 +39,10 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from ..errors import RoscomError
-from .statistics import fraction_at_least, hedges_g, n_for_power, t_interval, verdict, welch
+from .statistics import (
+    REFUTED, REPRODUCED, fisher_exact, fraction_at_least, hedges_g, holm, n_for_power, permutation_test,
+    ratio_interval, t_interval, tost, tost_margin_for_power, welch,
+)
 
 
 class ClaimsInputError(RoscomError, ValueError):
@@ -49,11 +52,36 @@ class ClaimsInputError(RoscomError, ValueError):
 
 ALPHA = 0.05
 
-#: Metrics a claim may be about: keys of a run's ``summary.json``.
+#: Metrics a claim may be about: keys of a run's ``summary.json``, and ``reach`` (a circle seed's final J
+#: reaches the goal, :func:`circle_reach_threshold`).
 METRICS = {
     "J": "final J", "c_avg": "final c_avg", "violation_rate": "final violation rate",
     "train_c_avg": "training c_avg (all episodes)", "train_violation_rate": "training violation rate (all episodes)",
+    "reach": "fraction of seeds reaching the goal",
 }
+
+#: The tests a claim may use (docs/protocol.md says which fits which metric).
+TESTS = ("welch", "permutation", "fisher", "tost")
+
+#: Rates that are exactly zero on many seeds: Welch's degrees of freedom collapse there.
+_ZERO_INFLATED = ("violation_rate", "train_violation_rate")
+
+
+def default_test(env: str, metric: str, direction: str) -> str:
+    """The test that fits a metric: TOST for an equivalence, Fisher for a fraction of seeds, permutation for
+    zero-inflated rates (and for air hockey's cost, which ROSCOM keeps at exactly 0 on some seeds), else Welch."""
+    if direction == "equal":
+        return "tost"
+    if metric == "reach":
+        return "fisher"
+    if metric in _ZERO_INFLATED or (env == "air_hockey" and metric in ("c_avg", "train_c_avg")):
+        return "permutation"
+    return "welch"
+
+
+#: The arms whose gap on a metric scales an "equal" claim's margin: "equal" means closer than a fraction of
+#: what separates ROSCOM from ATACOM on the same task.
+GAP_ARMS = ("roscom-ppo", "atacom-ppo")
 
 #: Config keys that may differ between the seeds of one arm.
 PER_RUN_KEYS = ("seed", "torch_threads", "device", "eval_seed")
@@ -61,10 +89,11 @@ PER_RUN_KEYS = ("seed", "torch_threads", "device", "eval_seed")
 
 @dataclass(frozen=True)
 class Claim:
-    """``a``'s ``metric`` is ``direction`` than ``b``'s on ``env``. ``margin`` (for "equal") is a
-    fraction of ``|mean(b)|``."""
+    """``a``'s ``metric`` is ``direction`` than ``b``'s on ``env``. ``margin`` (for "equal") is a fraction
+    of the gap between the :data:`GAP_ARMS` on the same task and metric. ``test``: one of :data:`TESTS`
+    (None: :func:`default_test`)."""
 
-    group: str          # the table it belongs to: "Fig. 7", ...
+    group: str          # the table it belongs to, and its Holm family: "Fig. 7", ...
     text: str           # the claim as the paper (or RESULTS.md) makes it
     env: str
     a: str
@@ -73,6 +102,27 @@ class Claim:
     direction: str
     margin: float | None = None
     source: str = "paper"
+    test: str | None = None
+    id: str | None = None
+
+    @property
+    def test_name(self) -> str:
+        return self.test or default_test(self.env, self.metric, self.direction)
+
+
+@dataclass(frozen=True)
+class Size:
+    """A magnitude the paper claims: ``statistic`` (``"ratio"``: mean(a) / mean(b)) of ``metric`` is about ``paper``."""
+
+    group: str
+    text: str
+    env: str
+    a: str
+    b: str
+    metric: str
+    paper: float
+    statistic: str = "ratio"
+    id: str | None = None
 
 
 def _pair(group, text, env, a, b, metrics=(("c_avg", "lower"), ("J", "higher")), source="paper"):
@@ -90,6 +140,8 @@ NOISE_ARMS = {0.01: ("roscom-std0.01", "atacom-std0.01"), 0.05: ("roscom-ppo", "
 CLAIMS: list[Claim] = [
     *_pair("Fig. 7", "ROSCOM-PPO has {direction} {metric} than ATACOM-PPO (Sec. V-A-1)", "circle",
            "roscom-ppo", "atacom-ppo", _SAFETY),
+    Claim("Fig. 7", "more ROSCOM-PPO seeds than ATACOM-PPO seeds reach the goal", "circle", "roscom-ppo",
+          "atacom-ppo", "reach", "higher", source="RESULTS.md"),
     *_pair("Fig. 8", "ROSCOM-PPO has {direction} {metric} than CPO (Fig. 8, Note to Practitioners)", "circle",
            "roscom-ppo", "cpo", _SAFETY),
     *_pair("Fig. 8", "ROSCOM-PPO has {direction} {metric} than PCPO (Fig. 8, Note to Practitioners)", "circle",
@@ -100,11 +152,11 @@ CLAIMS: list[Claim] = [
           "roscom-var", "roscom-ppo", "train_violation_rate", "higher", source="theory / RESULTS.md"),
     Claim("Ablation", "Cantelli (larger margin) violates the floor less often in training than CVaR", "circle",
           "roscom-cantelli", "roscom-ppo", "train_violation_rate", "lower", source="theory / RESULTS.md"),
-    *[Claim("Ablation", f"{label} ends at the same final c_avg as CVaR (within 5%)", "circle", label, "roscom-ppo",
-            "c_avg", "equal", 0.05, source="RESULTS.md")
+    *[Claim("Ablation", f"{label} ends at the same final c_avg as CVaR (within 20% of the ROSCOM-ATACOM gap)",
+            "circle", label, "roscom-ppo", "c_avg", "equal", 0.20, source="RESULTS.md")
       for label in ("roscom-var", "roscom-cantelli", "roscom-online", "roscom-qp")],
-    *[Claim("Ablation", f"{label} earns the same final J as CVaR (within 10%)", "circle", label, "roscom-ppo",
-            "J", "equal", 0.10, source="RESULTS.md")
+    *[Claim("Ablation", f"{label} earns the same final J as CVaR (within 20% of the ROSCOM-ATACOM gap)", "circle",
+            label, "roscom-ppo", "J", "equal", 0.20, source="RESULTS.md")
       for label in ("roscom-var", "roscom-cantelli", "roscom-online", "roscom-qp")],
     # Which of ROSCOM's two differences from ATACOM (the margin; nominal instead of measured parameters)
     # does what: roscom-untightened has the second and not the first.
@@ -129,8 +181,8 @@ CLAIMS: list[Claim] = [
     # Issue 13: the effect of the discretisation on learning (no claim of the paper; "equal" within 10%),
     # and on the training episodes' safety, which the discrete map exists for (docs/math.md).
     *[c for new, old in (("roscom-ppo", "roscom-euler"), ("atacom-ppo", "atacom-euler"))
-      for c in (Claim("Discretisation", f"{new} learns the same final J as {old} (within 10%)", "air_hockey", new,
-                      old, "J", "equal", 0.10, source="issue 13"),
+      for c in (Claim("Discretisation", f"{new} learns the same final J as {old} (within 20% of the ROSCOM-ATACOM "
+                      "gap)", "air_hockey", new, old, "J", "equal", 0.20, source="issue 13"),
                 Claim("Discretisation", f"{new} (discrete map) violates less often in training than {old}",
                       "air_hockey", new, old, "train_violation_rate", "lower", source="docs/math.md"))],
     *[c for std, (r, a) in NOISE_ARMS.items()
@@ -138,6 +190,32 @@ CLAIMS: list[Claim] = [
                      "circle", r, a, (("c_avg", "lower"), ("violation_rate", "lower"), ("J", "higher")),
                      source="issue 13")],
 ]
+
+
+#: The paper's magnitudes: "a remarkable 50% enhancement in safety performance compared to the ATACOM framework"
+#: and "a 99% improvement in safety performance" against CPO and PCPO (Note to Practitioners, air hockey), read as
+#: the ratio of training cost (the curves of Figs. 10-12 are training curves).
+SIZES: list[Size] = [
+    Size("Fig. 10", "ROSCOM-PPO's training cost is about 50% of ATACOM-PPO's", "air_hockey", "roscom-ppo",
+         "atacom-ppo", "train_c_avg", 0.5),
+    *[Size(fig, f"ROSCOM-PPO's training cost is about 1% of {base.upper()}'s at cost limit {limit}", "air_hockey",
+           "roscom-ppo", base, "train_c_avg", 0.01)
+      for base, fig, limit in (("cpo", "Fig. 11", 25), ("pcpo", "Fig. 11", 25), ("cpo-d5", "Fig. 12", 5),
+                               ("pcpo-d5", "Fig. 12", 5))],
+    Size("Fig. 10 (Euler map)", "ROSCOM-PPO's training cost is about 50% of ATACOM-PPO's, both on the Euler map",
+         "air_hockey", "roscom-euler", "atacom-euler", "train_c_avg", 0.5),
+]
+
+#: Groups whose seeds were extended after a first look at the data (issue 13 added seeds 5-14 of Fig. 10 after
+#: seeing seeds 0-4): reported at each look, each at the per-look level that keeps the overall false-positive
+#: rate at 5% (:func:`~.statistics.two_look_false_positive_rate`).
+LOOKS: dict[str, tuple[float, tuple[tuple[int, ...] | None, ...]]] = {
+    "Fig. 10": (0.030, (tuple(range(5)), None)),
+}
+
+#: Resampling settings of the exploratory tables (a protocol's ``[tests]`` sets its own).
+RESAMPLES = 100_000
+RESAMPLING_SEED = 20261216
 
 
 # -- the runs ------------------------------------------------------------------------------------
@@ -164,7 +242,16 @@ class RunSet:
     folders: list[str] = field(default_factory=list)
 
     def values(self, env: str, label: str, metric: str) -> list[float]:
-        return [_number(r.summary.get(metric)) for r in self.arms.get((env, label), [])]
+        arm = self.arms.get((env, label), [])
+        if metric == "reach":
+            return [float(_number(r.summary.get("J")) >= _reach_threshold(r)) for r in arm]
+        return [_number(r.summary.get(metric)) for r in arm]
+
+    def restricted(self, seeds: Iterable[int]) -> "RunSet":
+        """The same runs, only those whose seed is in ``seeds`` (one look of a sequential design)."""
+        keep = set(seeds)
+        return RunSet({arm: [r for r in rs if r.seed in keep] for arm, rs in self.arms.items()}, self.skipped,
+                      self.not_started, self.duplicates, self.commands, self.folders)
 
 
 def _number(value) -> float:
@@ -211,7 +298,12 @@ def _short(path: str) -> str:
         return path
 
 
-def collect_runs(folders: Iterable[str | Path]) -> RunSet:
+def _commit(summary: Mapping[str, Any]) -> str | None:
+    provenance = summary.get("provenance")
+    return provenance.get("git_sha") if isinstance(provenance, Mapping) else None
+
+
+def collect_runs(folders: Iterable[str | Path], pool_commits: bool = False) -> RunSet:
     """The runs under ``folders`` (sweep folders or their exports: ``ENV/LABEL/seedK/`` below each).
 
     A run counts when its ``summary.json`` says ``completed``; one with a folder but no such summary
@@ -219,7 +311,8 @@ def collect_runs(folders: Iterable[str | Path]) -> RunSet:
     folder is *not started*. The same ``(env, label, seed)`` in two folders counts once (the first);
     if its two summaries disagree on J, that is an error, since they cannot both be the run. The seeds
     of one arm must share every setting but the seed (``config.json``), or :class:`ClaimsInputError`
-    names the two runs and the keys.
+    names the two runs and the keys; so must the commit their ``summary.json`` names (runs from before
+    provenance was recorded name none), unless ``pool_commits``.
     """
     runs = RunSet()
     seen: dict[tuple[str, str, int], Run] = {}
@@ -276,6 +369,11 @@ def collect_runs(folders: Iterable[str | Path]) -> RunSet:
                         f"{run_dir} and {other_dir} are both arm {env}/{label} but differ in {diff} "
                         f"({', '.join(f'{k}: {shared.get(k)!r} vs {other.get(k)!r}' for k in diff)}); "
                         "tabulate them separately")
+                other_commit = _commit(_read_json(other_dir / "summary.json"))
+                if not pool_commits and _commit(summary) != other_commit:
+                    raise ClaimsInputError(
+                        f"{run_dir} and {other_dir} are both arm {env}/{label} but ran different code (commit "
+                        f"{_commit(summary)} vs {other_commit}); tabulate them separately or pass --pool-commits")
             else:
                 reference[arm] = (run_dir, shared)
             run = Run(env, label, seed, run_dir, summary, config)
@@ -364,34 +462,113 @@ def _wall_times(runs: Sequence[Run]) -> dict[str, float | None]:
             "total": float(sum(times))}
 
 
-def decide(claim: Claim, runs: RunSet, alpha: float = ALPHA) -> dict[str, Any]:
-    """One claim's row: both arms, Welch's test, Hedges' g, the verdict, and the seeds per arm that
-    would detect the observed g at 80% power."""
+def _reach_threshold(run: Run) -> float:
+    config = run.config
+    kwargs = dict(config.get("env_kwargs", {}))
+    steps = int(kwargs.pop("max_episode_steps", 500))
+    threshold = circle_reach_threshold(config["gamma"], steps, kwargs) if run.env == "circle" else None
+    if threshold is None:
+        raise ClaimsInputError(f"{run.folder}: 'reach' is defined for the circle with a fixed goal only")
+    return threshold["threshold"]
+
+
+def _gap(claim: Claim, runs: RunSet) -> float:
+    a, b = (np.nanmean(runs.values(claim.env, arm, claim.metric)) if runs.arms.get((claim.env, arm)) else np.nan
+            for arm in GAP_ARMS)
+    return float(abs(a - b))
+
+
+def decide(claim: Claim, runs: RunSet, alpha: float = ALPHA, resamples: int = RESAMPLES,
+           seed: int = RESAMPLING_SEED) -> dict[str, Any]:
+    """One claim's row before the family's correction: both arms, the claim's test and its raw ``p``, Welch's
+    interval of the difference and Hedges' g (descriptive), and the seeds per arm that would detect the
+    observed g at 80% power. :func:`family_verdicts` adds the adjusted p and the verdict."""
     a = runs.values(claim.env, claim.a, claim.metric)
     b = runs.values(claim.env, claim.b, claim.metric)
+    test_name = claim.test_name
     confidence = 1.0 - (2 * alpha if claim.direction == "equal" else alpha)
-    test = welch(a, b, confidence)
+    interval = welch(a, b, confidence)
     g = hedges_g(a, b, 1.0 - alpha)
-    margin = None
-    if claim.direction == "equal":
-        margin = claim.margin * abs(test.mean_b) if math.isfinite(test.mean_b) else float("nan")
-    if min(test.n_a, test.n_b) < 2 or (claim.direction == "equal" and not margin > 0):
-        outcome = f"inconclusive at n={test.n_a}/{test.n_b}"
+    margin = margin_80 = None
+    if test_name == "welch":
+        p, detail = interval.p, interval.to_dict()
+    elif test_name == "permutation":
+        result = permutation_test(a, b, resamples, seed)
+        p, detail = result.p, result.to_dict()
+    elif test_name == "fisher":
+        ka, kb = int(np.nansum(a)), int(np.nansum(b))
+        result = fisher_exact(ka, int(np.sum(np.isfinite(a))), kb, int(np.sum(np.isfinite(b))))
+        p, detail = result.p, result.to_dict()
+    elif test_name == "tost":
+        margin = claim.margin * _gap(claim, runs)
+        pooled_sd = math.sqrt((np.nanvar(a, ddof=1) + np.nanvar(b, ddof=1)) / 2) if min(len(a), len(b)) >= 2 \
+            else float("nan")
+        margin_80 = tost_margin_for_power(pooled_sd, min(len(a), len(b)), alpha)
+        if margin > 0:
+            result = tost(a, b, margin, alpha)
+            p, detail = result.p, result.to_dict()
+        else:
+            p, detail = float("nan"), {}
     else:
-        outcome = verdict(test, claim.direction, alpha, margin)
-    relative = test.diff / abs(test.mean_b) if test.mean_b not in (0.0,) and math.isfinite(test.mean_b) else None
+        raise ClaimsInputError(f"claim {claim.text!r}: unknown test {test_name!r}; known: {TESTS}")
+    relative = interval.diff / abs(interval.mean_b) if interval.mean_b != 0.0 and math.isfinite(interval.mean_b) \
+        else None
     return {
-        "group": claim.group, "claim": claim.text, "source": claim.source, "env": claim.env, "a": claim.a,
-        "b": claim.b, "metric": claim.metric, "direction": claim.direction, "margin": margin,
-        "arm_a": _arm_summary(a), "arm_b": _arm_summary(b), "welch": test.to_dict(),
-        "relative_difference": relative, "hedges_g": g.to_dict(), "verdict": outcome,
-        "n_for_80pct_power": n_for_power(g.g) if claim.direction != "equal" else None,
+        "id": claim.id, "group": claim.group, "claim": claim.text, "source": claim.source, "env": claim.env,
+        "a": claim.a, "b": claim.b, "metric": claim.metric, "direction": claim.direction, "test": test_name,
+        "p": p, "test_detail": detail, "margin": margin, "margin_for_80pct_power": margin_80,
+        "arm_a": _arm_summary(a), "arm_b": _arm_summary(b), "welch": interval.to_dict(),
+        "relative_difference": relative, "hedges_g": g.to_dict(),
+        "n_for_80pct_power": n_for_power(g.g, alpha=alpha) if claim.direction != "equal" else None,
         "skipped": {claim.a: runs.skipped.get((claim.env, claim.a), 0), claim.b: runs.skipped.get((claim.env, claim.b), 0)},
         "not_started": {claim.a: runs.not_started.get((claim.env, claim.a), 0),
                         claim.b: runs.not_started.get((claim.env, claim.b), 0)},
         "wall_time_s": {claim.a: _wall_times(runs.arms.get((claim.env, claim.a), [])),
                         claim.b: _wall_times(runs.arms.get((claim.env, claim.b), []))},
     }
+
+
+def _verdict(row: Mapping[str, Any], alpha: float) -> str:
+    w = row["welch"]
+    inconclusive = f"inconclusive at n={w['n_a']}/{w['n_b']}"
+    p = row["p_adjusted"]
+    if min(w["n_a"], w["n_b"]) < 2 or not math.isfinite(p):
+        return inconclusive
+    if row["direction"] == "equal":
+        if p < alpha:
+            return REPRODUCED
+        margin = row["margin"]
+        if math.isfinite(w["ci_low"]) and (w["ci_low"] >= margin or w["ci_high"] <= -margin):
+            return REFUTED
+        return inconclusive
+    if p >= alpha:
+        return inconclusive
+    claimed_side = w["diff"] > 0 if row["direction"] == "higher" else w["diff"] < 0
+    return REPRODUCED if claimed_side else REFUTED
+
+
+def family_verdicts(rows: list[dict[str, Any]], alpha: float = ALPHA) -> list[dict[str, Any]]:
+    """Holm's correction over one family's rows (their raw ``p``), then each row's verdict from its
+    adjusted p: reproduced (below ``alpha``, on the claimed side; for "equal": the TOST), refuted (below
+    ``alpha`` on the other side; for "equal": the interval wholly beyond the margin), else inconclusive."""
+    for row, adjusted in zip(rows, holm([row["p"] for row in rows])):
+        row["p_adjusted"] = adjusted
+        row["alpha"] = alpha
+        row["verdict"] = _verdict(row, alpha)
+    return rows
+
+
+def decide_size(size: Size, runs: RunSet, confidence: float = 0.95, resamples: int = RESAMPLES,
+                seed: int = RESAMPLING_SEED) -> dict[str, Any]:
+    """A magnitude: the ratio of means with its bootstrap interval, and where the paper's figure lies."""
+    if size.statistic != "ratio":
+        raise ClaimsInputError(f"size {size.text!r}: unknown statistic {size.statistic!r}; known: ['ratio']")
+    a = runs.values(size.env, size.a, size.metric)
+    b = runs.values(size.env, size.b, size.metric)
+    ratio = ratio_interval(a, b, confidence, resamples, seed)
+    return {"id": size.id, "group": size.group, "claim": size.text, "env": size.env, "a": size.a, "b": size.b,
+            "metric": size.metric, "paper": size.paper, "n_a": int(np.sum(np.isfinite(a))),
+            "n_b": int(np.sum(np.isfinite(b))), **ratio.to_dict(), "paper_lies": ratio.place(size.paper)}
 
 
 def reach_table(runs: RunSet, confidence: float = 0.95) -> list[dict[str, Any]]:
@@ -414,17 +591,34 @@ def reach_table(runs: RunSet, confidence: float = 0.95) -> list[dict[str, Any]]:
 
 
 def claims_table(runs: RunSet, claims: Sequence[Claim] = CLAIMS, alpha: float = ALPHA,
-                 keep_empty: bool = False) -> dict[str, Any]:
-    """Every claim with runs on both sides (all of them with ``keep_empty``), the circle's
-    reach-the-goal table, and where the runs came from."""
-    rows = []
+                 keep_empty: bool = False, sizes: Sequence[Size] = SIZES,
+                 looks: Mapping[str, tuple[float, tuple]] = LOOKS) -> dict[str, Any]:
+    """Every claim with runs on both sides (all of them with ``keep_empty``), each group a Holm family
+    (a group of :data:`LOOKS` once per look, at its per-look level), the paper's sizes, the circle's
+    reach-the-goal table, and where the runs came from. Labelled exploratory: a protocol's families are
+    :func:`~.protocol.protocol_tables`."""
+    groups: dict[str, list[Claim]] = {}
     for claim in claims:
         present = all((claim.env, arm) in runs.arms for arm in (claim.a, claim.b))
         if present or keep_empty:
-            rows.append(decide(claim, runs, alpha))
+            groups.setdefault(claim.group, []).append(claim)
+    rows = []
+    for group, members in groups.items():
+        level, seed_sets = looks.get(group, (alpha, (None,)))
+        for k, seeds in enumerate(seed_sets):
+            view = runs if seeds is None else runs.restricted(seeds)
+            family = family_verdicts([decide(c, view, level) for c in members], level)
+            if len(seed_sets) > 1:
+                for row in family:
+                    row["look"] = f"look {k + 1} of {len(seed_sets)}: " + (
+                        "every seed" if seeds is None else f"seeds {min(seeds)}-{max(seeds)}")
+            rows += family
+    size_rows = [decide_size(s, runs) for s in sizes
+                 if all((s.env, arm) in runs.arms for arm in (s.a, s.b))]
     return {
-        "alpha": alpha, "folders": runs.folders, "commands": runs.commands, "duplicates": runs.duplicates,
-        "rule": VERDICT_RULE, "claims": rows, "reach_the_goal": reach_table(runs),
+        "kind": "exploratory", "alpha": alpha, "folders": runs.folders, "commands": runs.commands,
+        "duplicates": runs.duplicates, "rule": VERDICT_RULE, "claims": rows, "sizes": size_rows,
+        "reach_the_goal": reach_table(runs),
         "arms": {f"{env}/{label}": {"n": len(arm), "seeds": [r.seed for r in arm],
                                     "skipped": runs.skipped.get((env, label), 0),
                                     "not_started": runs.not_started.get((env, label), 0),
@@ -434,14 +628,20 @@ def claims_table(runs: RunSet, claims: Sequence[Claim] = CLAIMS, alpha: float = 
 
 
 VERDICT_RULE = (
-    "Welch's two-sided t-test over seeds at alpha = 0.05, on the runs' final summary.json values. "
-    "'higher'/'lower' claims: reproduced if p < 0.05 with the difference on the claimed side (the 95% "
-    "Welch interval of the difference lies wholly on that side); refuted if p < 0.05 on the other side; "
-    "otherwise inconclusive at n=a/b. 'equal' claims (margin as stated, a fraction of the reference "
-    "arm's mean): reproduced if the 90% Welch interval lies within ±margin (two one-sided tests at 5%); "
-    "refuted if it lies wholly beyond +margin or -margin; otherwise inconclusive. Hedges' g (with its "
-    "95% noncentral-t interval) gives the size; it does not decide the verdict. 'n for 80% power' is "
-    "the seeds per arm at which the observed g would be detected 80% of the time.")
+    "Each claim uses the test that fits its metric (docs/protocol.md): Welch's two-sided t-test for J and the "
+    "circle's cost; a two-sided permutation test of the difference of means (exact up to 1e5 relabellings, else "
+    "1e5 seeded ones) for violation rates and air hockey's cost, which are exactly 0 on many seeds; Fisher's exact "
+    "test for the fraction of seeds that reach the goal; TOST (two one-sided Welch tests) for 'equal' claims, "
+    "whose margin is a stated fraction of the ROSCOM-ATACOM gap on the same task and metric. Each group is a "
+    "family: Holm's step-down correction over its p values, both printed. 'higher'/'lower': reproduced if the "
+    "adjusted p < alpha with the difference on the claimed side; refuted if adjusted p < alpha on the other side; "
+    "else inconclusive at n=a/b. 'equal': reproduced if the adjusted TOST p < alpha; refuted if the 90% Welch "
+    "interval lies wholly beyond the margin; else inconclusive; 'margin for 80% power' is the margin the TOST "
+    "would have needed to succeed 80% of the time at a true difference of 0. A group extended after a first look "
+    "(Fig. 10) is reported at each look at the per-look alpha 0.030. Hedges' g and the Welch interval describe "
+    "the size and do not decide. 'n for 80% power': seeds per arm at which the observed g would be detected 80% "
+    "of the time. Sizes: the ratio of means with a 95% percentile bootstrap interval (1e5 resamples) and where "
+    "the paper's figure lies. Exploratory: these claims and seeds were not fixed before the runs.")
 
 
 def _fmt(value: float | None, digits: int = 4) -> str:
@@ -457,7 +657,7 @@ def _pm(arm: Mapping[str, float]) -> str:
 
 
 def _p(value: float) -> str:
-    return "-" if not math.isfinite(value) else (f"{value:.2g}" if value >= 1e-4 else "<1e-4")
+    return "-" if not math.isfinite(value) else (f"{value:.2g}" if value >= 1e-6 else "<1e-6")
 
 
 def _time(stats: Mapping[str, float | None]) -> str:
@@ -466,9 +666,39 @@ def _time(stats: Mapping[str, float | None]) -> str:
     return f"{stats['mean']:.0f} ({stats['min']:.0f}-{stats['max']:.0f})"
 
 
+def _by_look(rows: Sequence[Mapping[str, Any]]) -> dict[str, list]:
+    looks: dict[str, list] = {}
+    for row in rows:
+        looks.setdefault(row.get("look", ""), []).append(row)
+    return looks
+
+
+_TEST_NAMES = {"welch": "Welch", "permutation": "permutation", "fisher": "Fisher", "tost": "TOST"}
+
+
+def _claim_line(row: Mapping[str, Any]) -> str:
+    w, g = row["welch"], row["hedges_g"]
+    level = "90%" if row["direction"] == "equal" else "95%"
+    diff = (f"{_fmt(w['diff'], 3)} [{_fmt(w['ci_low'], 3)}, {_fmt(w['ci_high'], 3)}] ({level})"
+            if math.isfinite(w["diff"]) else "-")
+    effect = f"{g['g']:.2f} [{g['ci_low']:.2f}, {g['ci_high']:.2f}]" if math.isfinite(g["g"]) else "-"
+    relative = f"{100 * row['relative_difference']:+.1f}%" if row["relative_difference"] is not None \
+        and math.isfinite(row["relative_difference"]) else "-"
+    power = row["n_for_80pct_power"]
+    margin = ""
+    if row["margin"] is not None:
+        margin = f" (margin ±{_fmt(row['margin'], 3)}; for 80% power ±{_fmt(row['margin_for_80pct_power'], 3)})"
+    skipped = "/".join(str(row["skipped"][k] + row["not_started"][k]) for k in (row["a"], row["b"]))
+    return (f"| {row['claim']}{margin} | {row['metric']} | {w['n_a']}/{w['n_b']} | {row['a']}: {_pm(row['arm_a'])} | "
+            f"{row['b']}: {_pm(row['arm_b'])} | {diff} | {relative} | {_TEST_NAMES[row['test']]} | {_p(row['p'])} | "
+            f"{_p(row['p_adjusted'])} | **{row['verdict']}** | {effect} | {power if power else '-'} | "
+            f"{_time(row['wall_time_s'][row['a']])}; {_time(row['wall_time_s'][row['b']])} | {skipped} |")
+
+
 def format_claims(table: Mapping[str, Any]) -> str:
     """Markdown: one table per claim group, the reach-the-goal table, the rule and the commands."""
-    lines = ["# Claims tables", "", f"**Rule.** {table['rule']}", "", "**Runs.**", ""]
+    lines = ["# Claims tables", "", f"**Kind.** {table.get('kind', 'exploratory')}", "",
+             f"**Rule.** {table['rule']}", "", "**Runs.**", ""]
     for command in table["commands"] or ["(no sweep.json: an export without its record)"]:
         lines.append(f"- `{command}`")
     lines.append(f"- folders read: {', '.join(f'`{f}`' for f in table['folders'])}")
@@ -479,27 +709,24 @@ def format_claims(table: Mapping[str, Any]) -> str:
     for row in table["claims"]:
         groups.setdefault(row["group"], []).append(row)
     for group, rows in groups.items():
-        lines += [f"## {group}", "",
-                  "| claim | metric | n (a/b) | a: mean ± 95% CI | b: mean ± 95% CI | difference a−b [CI] | "
-                  "relative | Welch p | Hedges' g [95% CI] | verdict | n/arm for 80% power | "
-                  "wall time per run, s: a; b (mean (min-max)) | skipped (a/b) |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for row in rows:
-            w, g = row["welch"], row["hedges_g"]
-            level = "90%" if row["direction"] == "equal" else "95%"
-            diff = (f"{_fmt(w['diff'], 3)} [{_fmt(w['ci_low'], 3)}, {_fmt(w['ci_high'], 3)}] ({level})"
-                    if math.isfinite(w["diff"]) else "-")
-            effect = (f"{g['g']:.2f} [{g['ci_low']:.2f}, {g['ci_high']:.2f}]" if math.isfinite(g["g"]) else "-")
-            relative = f"{100 * row['relative_difference']:+.1f}%" if row["relative_difference"] is not None \
-                and math.isfinite(row["relative_difference"]) else "-"
-            power = row["n_for_80pct_power"]
-            margin = f" (margin ±{row['margin']:.3g})" if row["margin"] is not None else ""
-            skipped = "/".join(str(row["skipped"][k] + row["not_started"][k]) for k in (row["a"], row["b"]))
-            lines.append(
-                f"| {row['claim']}{margin} | {row['metric']} | {w['n_a']}/{w['n_b']} | {row['a']}: {_pm(row['arm_a'])} | "
-                f"{row['b']}: {_pm(row['arm_b'])} | {diff} | {relative} | {_p(w['p'])} | {effect} | "
-                f"**{row['verdict']}** | {power if power else '-'} | "
-                f"{_time(row['wall_time_s'][row['a']])}; {_time(row['wall_time_s'][row['b']])} | {skipped} |")
+        for look, look_rows in _by_look(rows).items():
+            title = f"{group} ({look})" if look else group
+            lines += [f"## {title}", "",
+                      f"Holm family of {len(look_rows)} at alpha = {look_rows[0]['alpha']:g}.", "",
+                      "| claim | metric | n (a/b) | a: mean ± 95% CI | b: mean ± 95% CI | difference a−b [CI] | "
+                      "relative | test | p | Holm p | verdict | Hedges' g [95% CI] | n/arm for 80% power | "
+                      "wall time per run, s: a; b (mean (min-max)) | skipped (a/b) |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            lines += [_claim_line(row) for row in look_rows]
+            lines.append("")
+    if table.get("sizes"):
+        lines += ["## The paper's sizes", "",
+                  "| group | claim | metric | n (a/b) | ratio a/b [95% bootstrap CI] | paper | paper's figure lies |",
+                  "|---|---|---|---|---|---|---|"]
+        for row in table["sizes"]:
+            lines.append(f"| {row['group']} | {row['claim']} | {row['metric']} | {row['n_a']}/{row['n_b']} | "
+                         f"{_fmt(row['ratio'], 3)} [{_fmt(row['ci_low'], 3)}, {_fmt(row['ci_high'], 3)}] | "
+                         f"{row['paper']:g} | {row['paper_lies']} the interval |")
         lines.append("")
     if table["reach_the_goal"]:
         first = table["reach_the_goal"][0]
@@ -525,17 +752,37 @@ def format_claims(table: Mapping[str, Any]) -> str:
 
 
 def write_claims(folders: Sequence[str | Path], out: str | Path, claims: Sequence[Claim] = CLAIMS,
-                 keep_empty: bool = False) -> tuple[Path, Path, dict]:
-    """Read ``folders``, decide the claims and write ``out/claims.md`` and ``out/claims.json``."""
-    table = claims_table(collect_runs(folders), claims, keep_empty=keep_empty)
+                 keep_empty: bool = False, protocol: str | Path | None = None,
+                 pool_commits: bool = False) -> tuple[Path, Path, dict]:
+    """Read ``folders``, decide the claims and write ``out/claims.md`` and ``out/claims.json``. With a
+    ``protocol`` (``configs/protocol.toml``), its families come first, each decided as the protocol fixes it,
+    and the runs they plan are left out of the exploratory tables."""
+    from .protocol import format_family, load_protocol, protocol_tables, without_families
+
+    runs = collect_runs(folders, pool_commits)
+    families = []
+    if protocol is not None:
+        plan = load_protocol(protocol)
+        families = protocol_tables(plan, runs)
+        runs = without_families(plan, runs)
+    table = claims_table(runs, claims, keep_empty=keep_empty)
+    table["protocol"] = str(protocol) if protocol is not None else None
+    table["families"] = families
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     md, js = out / "claims.md", out / "claims.json"
-    md.write_text(format_claims(table))
+    text = format_claims(table)
+    if families:
+        head, _, rest = text.partition("**Rule.**")
+        text = (head + f"**Protocol.** `{protocol}` (docs/protocol.md): its families first, then the exploratory "
+                "tables of every other run.\n\n# Protocol families\n\n" + "".join(format_family(f) for f in families)
+                + "\n# Exploratory tables\n\n**Rule.**" + rest)
+    md.write_text(text)
     js.write_text(json.dumps(table, indent=1, allow_nan=True) + "\n")
     return md, js, table
 
 
-__all__ = ["ALPHA", "CLAIMS", "Claim", "ClaimsInputError", "METRICS", "NOISE_ARMS", "Run", "RunSet", "VERDICT_RULE",
-           "circle_reach_threshold", "claims_table", "collect_runs", "decide", "format_claims", "reach_table",
+__all__ = ["ALPHA", "CLAIMS", "Claim", "ClaimsInputError", "GAP_ARMS", "LOOKS", "METRICS", "NOISE_ARMS", "Run",
+           "RunSet", "SIZES", "Size", "TESTS", "VERDICT_RULE", "circle_reach_threshold", "claims_table", "collect_runs",
+           "decide", "decide_size", "default_test", "family_verdicts", "format_claims", "reach_table",
            "sweep_command", "write_claims"]

@@ -8,6 +8,13 @@ Every function takes per-seed values (one number per run) and ignores NaNs.
 - :func:`hedges_g`: the effect size, with a confidence interval.
 - :func:`n_for_power`: seeds per arm a two-sided Welch test needs to detect a given effect.
 - :func:`wilson_interval`: a proportion's confidence interval (the fraction of seeds in a mode).
+- :func:`permutation_test`: the two-sided difference-in-means permutation test, for rates that are
+  often exactly zero (docs/protocol.md says why not Welch there).
+- :func:`fisher_exact`: Fisher's exact test of two fractions (k of n seeds).
+- :func:`tost`: two one-sided Welch tests of equivalence within a margin, and its p.
+- :func:`holm`: Holm's step-down adjustment of a family's p values.
+- :func:`ratio_interval`: a ratio of means with a percentile bootstrap interval (the paper's sizes).
+- :func:`tost_margin_for_power`, :func:`two_look_false_positive_rate`: what a design can decide.
 
 **Why Hedges' g.** Cohen's d, the difference of means over the pooled standard deviation, is biased
 away from zero at small n (by a factor of about ``1 + 3 / (4 df - 1)``: 10% at 5 seeds per arm).
@@ -216,17 +223,22 @@ def n_for_power(effect: float, power: float = 0.8, alpha: float = 0.05, n_max: i
     effect = abs(effect)
 
     def achieved(n: int) -> float:
+        if n < 2:
+            return 0.0
         df = 2 * n - 2
         ncp = effect * math.sqrt(n / 2.0)
         crit = stats.t.ppf(1.0 - alpha / 2.0, df)
         return float(stats.nct.sf(crit, df, ncp) + stats.nct.cdf(-crit, df, ncp))
 
-    n = 2
-    while n <= n_max:
-        if achieved(n) >= power:
-            return n
-        n = n + 1 if n < 64 else int(n * 1.1)
-    return None
+    if achieved(n_max) < power:
+        return None
+    lo, hi = 1, 2  # achieved(lo) < power <= achieved(hi); power rises with n
+    while achieved(hi) < power:
+        lo, hi = hi, min(2 * hi, n_max)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if achieved(mid) >= power else (mid, hi)
+    return hi
 
 
 @dataclass(frozen=True)
@@ -270,6 +282,226 @@ def fraction_at_least(values: Sequence[float], threshold: float, confidence: flo
     """How many finite ``values`` are ``>= threshold``, with the Wilson interval of that fraction."""
     a = finite(values)
     return wilson_interval(int(np.sum(a >= threshold)), len(a), confidence)
+
+
+@dataclass(frozen=True)
+class PermutationResult:
+    """The permutation test of ``mean(a) == mean(b)`` (two-sided, statistic ``mean(a) - mean(b)``)."""
+
+    n_a: int
+    n_b: int
+    diff: float
+    p: float
+    exact: bool         # every relabelling enumerated, else ``resamples`` random ones
+    resamples: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def permutation_test(a: Sequence[float], b: Sequence[float], resamples: int = 100_000, seed: int = 0,
+                     chunk: int = 10_000) -> PermutationResult:
+    """Two-sided permutation test of equal means: the share of relabellings of the pooled values whose
+    ``|mean(a*) - mean(b*)|`` is at least the observed one.
+
+    Exact (every one of the C(n_a + n_b, n_a) relabellings) when there are at most ``resamples`` of
+    them; otherwise ``resamples`` random relabellings drawn from ``seed``, with the observed labelling
+    counted once, p = (1 + hits) / (1 + resamples), so that p is never 0 and the test keeps its level.
+    Ties with the observed statistic (within 1e-12 of its scale) count as hits. NaN p with fewer than one
+    finite value on a side.
+    """
+    import itertools
+
+    a, b = finite(a), finite(b)
+    if resamples < 1:
+        raise InvalidParameterError(f"resamples must be >= 1, got {resamples!r}")
+    nan = float("nan")
+    if len(a) == 0 or len(b) == 0:
+        return PermutationResult(len(a), len(b), nan, nan, False, 0)
+    pooled = np.concatenate([a, b])
+    n, k = len(pooled), len(a)
+    total = pooled.sum()
+    observed = a.mean() - b.mean()
+    tolerance = 1e-12 * max(1.0, float(np.max(np.abs(pooled))))
+
+    def stats_of(sums_a: np.ndarray) -> np.ndarray:
+        return np.abs(sums_a / k - (total - sums_a) / (n - k))
+
+    threshold = abs(observed) - tolerance
+    if math.comb(n, k) <= resamples:
+        index = np.array(list(itertools.combinations(range(n), k)))
+        hits = int(np.sum(stats_of(pooled[index].sum(axis=1)) >= threshold))
+        return PermutationResult(k, n - k, float(observed), hits / len(index), True, len(index))
+    rng = np.random.default_rng(seed)
+    hits, done = 0, 0
+    while done < resamples:
+        m = min(chunk, resamples - done)
+        labels = np.argsort(rng.random((m, n)), axis=1)[:, :k]
+        hits += int(np.sum(stats_of(pooled[labels].sum(axis=1)) >= threshold))
+        done += m
+    return PermutationResult(k, n - k, float(observed), (1 + hits) / (1 + resamples), False, resamples)
+
+
+@dataclass(frozen=True)
+class FisherResult:
+    """Fisher's exact test of ``k_a / n_a == k_b / n_b``; ``diff`` is the difference of the fractions."""
+
+    k_a: int
+    n_a: int
+    k_b: int
+    n_b: int
+    diff: float
+    p: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def fisher_exact(k_a: int, n_a: int, k_b: int, n_b: int) -> FisherResult:
+    """Two-sided Fisher's exact test on the 2x2 table ``[[k_a, n_a - k_a], [k_b, n_b - k_b]]``: the
+    probability, with the margins fixed (hypergeometric), of every table at most as likely as the
+    observed one (relative tolerance 1e-7, as R and scipy use)."""
+    from scipy import stats
+
+    for name, k, n in (("a", k_a, n_a), ("b", k_b, n_b)):
+        if not (isinstance(k, (int, np.integer)) and isinstance(n, (int, np.integer)) and 0 <= k <= n):
+            raise InvalidParameterError(f"fisher_exact needs integers 0 <= k <= n, got k_{name}={k!r}, n_{name}={n!r}")
+    if n_a == 0 or n_b == 0:
+        nan = float("nan")
+        return FisherResult(int(k_a), int(n_a), int(k_b), int(n_b), nan, nan)
+    successes = k_a + k_b
+    law = stats.hypergeom(n_a + n_b, successes, n_a)
+    support = np.arange(max(0, successes - n_b), min(successes, n_a) + 1)
+    probabilities = law.pmf(support)
+    observed = law.pmf(k_a)
+    p = float(min(1.0, probabilities[probabilities <= observed * (1 + 1e-7)].sum()))
+    return FisherResult(int(k_a), int(n_a), int(k_b), int(n_b), k_a / n_a - k_b / n_b, p)
+
+
+@dataclass(frozen=True)
+class TostResult:
+    """Two one-sided Welch tests that ``|mean(a) - mean(b)| < margin``; ``p`` is the larger one-sided p."""
+
+    diff: float
+    margin: float
+    ci_low: float       # the (1 - 2 alpha) Welch interval: inside (-margin, margin) iff p < alpha
+    ci_high: float
+    p: float
+    p_lower: float      # H0: diff <= -margin
+    p_upper: float      # H0: diff >= +margin
+    alpha: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def tost(a: Sequence[float], b: Sequence[float], margin: float, alpha: float = 0.05) -> TostResult:
+    """Equivalence of means within ``±margin`` by two one-sided Welch tests at ``alpha`` each."""
+    from scipy import stats
+
+    if not margin > 0:
+        raise InvalidParameterError(f"an equivalence margin must be > 0, got {margin!r}")
+    test = welch(a, b, 1.0 - 2.0 * alpha)
+    nan = float("nan")
+    if not math.isfinite(test.df):
+        return TostResult(test.diff, margin, test.ci_low, test.ci_high, nan, nan, nan, alpha)
+    se = test.diff / test.t if test.t != 0 else (test.ci_high - test.ci_low) / (2 * stats.t.ppf(1 - alpha, test.df))
+    p_lower = float(stats.t.sf((test.diff + margin) / se, test.df))
+    p_upper = float(stats.t.cdf((test.diff - margin) / se, test.df))
+    return TostResult(test.diff, margin, test.ci_low, test.ci_high, max(p_lower, p_upper), p_lower, p_upper, alpha)
+
+
+def tost_margin_for_power(sd: float, n: int, alpha: float = 0.05, power: float = 0.8) -> float:
+    """The smallest margin at which TOST with ``n`` seeds an arm (equal spread ``sd``) succeeds with
+    probability ``power`` when the true difference is zero: ``(t_{1-alpha} + t_{(1+power)/2}) sd sqrt(2/n)``
+    with ``2n - 2`` degrees of freedom (the usual approximation, checked by simulation in the tests)."""
+    from scipy import stats
+
+    if n < 2:
+        return float("nan")
+    df = 2 * n - 2
+    return float((stats.t.ppf(1 - alpha, df) + stats.t.ppf(0.5 + power / 2, df)) * sd * math.sqrt(2.0 / n))
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p values, in the input order: the i-th smallest of m is multiplied by
+    ``m - i + 1``, made monotone, and capped at 1. NaN entries stay NaN and do not count in m."""
+    p = np.asarray(p_values, dtype=float)
+    out = np.full(len(p), np.nan)
+    index = np.flatnonzero(np.isfinite(p))
+    order = index[np.argsort(p[index], kind="stable")]
+    m = len(order)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out.tolist()
+
+
+@dataclass(frozen=True)
+class RatioInterval:
+    """``mean(a) / mean(b)`` and its percentile bootstrap interval."""
+
+    ratio: float
+    ci_low: float
+    ci_high: float
+    confidence: float
+    resamples: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def place(self, value: float) -> str:
+        """Where ``value`` (a claimed ratio) lies: ``"inside"``, ``"below"`` or ``"above"`` the interval."""
+        if not (math.isfinite(self.ci_low) and math.isfinite(self.ci_high)):
+            return "undetermined"
+        return "below" if value < self.ci_low else "above" if value > self.ci_high else "inside"
+
+
+def ratio_interval(a: Sequence[float], b: Sequence[float], confidence: float = 0.95, resamples: int = 100_000,
+                   seed: int = 0, chunk: int = 10_000) -> RatioInterval:
+    """The ratio of means with the percentile interval of ``resamples`` bootstrap ratios (each arm resampled
+    on its own, seeded). The percentile interval of the ratio is the exponential of the log-ratio's, so it
+    needs no transformation and still exists when ``a``'s seeds are all zero. NaN when ``mean(b)`` is 0."""
+    _check_confidence(confidence)
+    a, b = finite(a), finite(b)
+    nan = float("nan")
+    if len(a) < 2 or len(b) < 2 or b.mean() == 0.0:
+        return RatioInterval(nan, nan, nan, confidence, 0)
+    rng = np.random.default_rng(seed)
+    ratios = []
+    done = 0
+    while done < resamples:
+        m = min(chunk, resamples - done)
+        mean_a = a[rng.integers(0, len(a), (m, len(a)))].mean(axis=1)
+        mean_b = b[rng.integers(0, len(b), (m, len(b)))].mean(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios.append(mean_a / mean_b)
+        done += m
+    r = np.concatenate(ratios)
+    r = r[np.isfinite(r)]  # resamples of b that are all zero have no ratio
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(r, [tail, 1.0 - tail]) if len(r) else (nan, nan)
+    return RatioInterval(float(a.mean() / b.mean()), float(low), float(high), confidence, int(len(r)))
+
+
+def two_look_false_positive_rate(alpha_per_look: float, n_first: int, n_second: int, simulations: int = 20_000,
+                                 seed: int = 0) -> float:
+    """The false-positive rate of "Welch at ``n_first`` seeds an arm; if not significant, add seeds and test
+    again at ``n_second``", each look at ``alpha_per_look``, simulated under a true null with normal data.
+    At 5 and 15 seeds, 0.05 per look gives about 0.084, and 0.030 per look restores about 0.05."""
+    from scipy import stats
+
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((simulations, n_second))
+    b = rng.standard_normal((simulations, n_second))
+
+    def p_values(n: int) -> np.ndarray:
+        return stats.ttest_ind(a[:, :n], b[:, :n], axis=1, equal_var=False).pvalue
+
+    first = p_values(n_first) < alpha_per_look
+    second = p_values(n_second) < alpha_per_look
+    return float(np.mean(first | second))
 
 
 #: What a claim says of ``mean(a) - mean(b)``: larger, smaller, or the same within a margin.
@@ -320,6 +552,8 @@ def verdict(test: WelchResult, direction: str, alpha: float = 0.05, margin: floa
     return REPRODUCED if claimed_side else REFUTED
 
 
-__all__ = ["DIRECTIONS", "EffectSize", "Proportion", "REFUTED", "REPRODUCED", "WelchResult", "finite",
-           "fraction_at_least", "hedges_correction", "hedges_g", "n_for_power", "t_interval", "verdict", "welch",
-           "welch_p", "wilson_interval"]
+__all__ = ["DIRECTIONS", "EffectSize", "FisherResult", "PermutationResult", "Proportion", "REFUTED", "REPRODUCED",
+           "RatioInterval", "TostResult", "WelchResult", "finite", "fisher_exact", "fraction_at_least",
+           "hedges_correction", "hedges_g", "holm", "n_for_power", "permutation_test", "ratio_interval", "t_interval",
+           "tost", "tost_margin_for_power", "two_look_false_positive_rate", "verdict", "welch", "welch_p",
+           "wilson_interval"]
