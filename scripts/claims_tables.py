@@ -19,7 +19,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from roscom_opt.experiments.claims import ClaimsInputError, write_claims  # noqa: E402
+from roscom_opt.experiments.claims import ClaimsInputError  # noqa: E402
+from roscom_opt.experiments.claims_report import write_claims  # noqa: E402
 
 
 def main(argv=None) -> int:

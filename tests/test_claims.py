@@ -11,8 +11,9 @@ import pytest
 from scipy import stats
 
 from roscom_opt.experiments.claims import (
-    CLAIMS, LOOKS, Claim, ClaimsInputError, circle_reach_threshold, claims_table, collect_runs, format_claims, write_claims,
+    CLAIMS, LOOKS, Claim, ClaimsInputError, circle_reach_threshold, claims_table, collect_runs, format_claims,
 )
+from roscom_opt.experiments.claims_report import write_claims
 from roscom_opt.experiments.config import TrainConfig
 from roscom_opt.experiments.statistics import holm, tost
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from roscom_opt.experiments.claims import ClaimsInputError, collect_runs, write_claims
+from roscom_opt.experiments.claims import ClaimsInputError, collect_runs
+from roscom_opt.experiments.claims_report import write_claims
 from roscom_opt.experiments.protocol import family_table, load_protocol
 from roscom_opt.experiments.statistics import holm
 from roscom_opt.experiments.sweep_config import load_sweep

@@ -644,7 +644,7 @@ VERDICT_RULE = (
     "the paper's figure lies. Exploratory: these claims and seeds were not fixed before the runs.")
 
 
-def _fmt(value: float | None, digits: int = 4) -> str:
+def fmt(value: float | None, digits: int = 4) -> str:
     if value is None or not isinstance(value, (int, float)) or not math.isfinite(value):
         return "-"
     return f"{value:.{digits}g}"
@@ -676,10 +676,11 @@ def _by_look(rows: Sequence[Mapping[str, Any]]) -> dict[str, list]:
 _TEST_NAMES = {"welch": "Welch", "permutation": "permutation", "fisher": "Fisher", "tost": "TOST"}
 
 
-def _claim_line(row: Mapping[str, Any]) -> str:
+def format_claim_row(row: Mapping[str, Any]) -> str:
+    """One claim's row of a markdown table (the columns :func:`format_claims` heads)."""
     w, g = row["welch"], row["hedges_g"]
     level = "90%" if row["direction"] == "equal" else "95%"
-    diff = (f"{_fmt(w['diff'], 3)} [{_fmt(w['ci_low'], 3)}, {_fmt(w['ci_high'], 3)}] ({level})"
+    diff = (f"{fmt(w['diff'], 3)} [{fmt(w['ci_low'], 3)}, {fmt(w['ci_high'], 3)}] ({level})"
             if math.isfinite(w["diff"]) else "-")
     effect = f"{g['g']:.2f} [{g['ci_low']:.2f}, {g['ci_high']:.2f}]" if math.isfinite(g["g"]) else "-"
     relative = f"{100 * row['relative_difference']:+.1f}%" if row["relative_difference"] is not None \
@@ -687,7 +688,7 @@ def _claim_line(row: Mapping[str, Any]) -> str:
     power = row["n_for_80pct_power"]
     margin = ""
     if row["margin"] is not None:
-        margin = f" (margin ±{_fmt(row['margin'], 3)}; for 80% power ±{_fmt(row['margin_for_80pct_power'], 3)})"
+        margin = f" (margin ±{fmt(row['margin'], 3)}; for 80% power ±{fmt(row['margin_for_80pct_power'], 3)})"
     skipped = "/".join(str(row["skipped"][k] + row["not_started"][k]) for k in (row["a"], row["b"]))
     return (f"| {row['claim']}{margin} | {row['metric']} | {w['n_a']}/{w['n_b']} | {row['a']}: {_pm(row['arm_a'])} | "
             f"{row['b']}: {_pm(row['arm_b'])} | {diff} | {relative} | {_TEST_NAMES[row['test']]} | {_p(row['p'])} | "
@@ -717,7 +718,7 @@ def format_claims(table: Mapping[str, Any]) -> str:
                       "relative | test | p | Holm p | verdict | Hedges' g [95% CI] | n/arm for 80% power | "
                       "wall time per run, s: a; b (mean (min-max)) | skipped (a/b) |",
                       "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-            lines += [_claim_line(row) for row in look_rows]
+            lines += [format_claim_row(row) for row in look_rows]
             lines.append("")
     if table.get("sizes"):
         lines += ["## The paper's sizes", "",
@@ -725,7 +726,7 @@ def format_claims(table: Mapping[str, Any]) -> str:
                   "|---|---|---|---|---|---|---|"]
         for row in table["sizes"]:
             lines.append(f"| {row['group']} | {row['claim']} | {row['metric']} | {row['n_a']}/{row['n_b']} | "
-                         f"{_fmt(row['ratio'], 3)} [{_fmt(row['ci_low'], 3)}, {_fmt(row['ci_high'], 3)}] | "
+                         f"{fmt(row['ratio'], 3)} [{fmt(row['ci_low'], 3)}, {fmt(row['ci_high'], 3)}] | "
                          f"{row['paper']:g} | {row['paper_lies']} the interval |")
         lines.append("")
     if table["reach_the_goal"]:
@@ -746,43 +747,12 @@ def format_claims(table: Mapping[str, Any]) -> str:
     for name, arm in table["arms"].items():
         total = arm["wall_time_s"]["total"]
         lines.append(f"| {name} | {arm['n']} | {arm['skipped']} | {arm['not_started']} | {_time(arm['wall_time_s'])} | "
-                     f"{_fmt(total, 5)} |")
+                     f"{fmt(total, 5)} |")
     lines.append("")
     return "\n".join(lines)
 
 
-def write_claims(folders: Sequence[str | Path], out: str | Path, claims: Sequence[Claim] = CLAIMS,
-                 keep_empty: bool = False, protocol: str | Path | None = None,
-                 pool_commits: bool = False) -> tuple[Path, Path, dict]:
-    """Read ``folders``, decide the claims and write ``out/claims.md`` and ``out/claims.json``. With a
-    ``protocol`` (``configs/protocol.toml``), its families come first, each decided as the protocol fixes it,
-    and the runs they plan are left out of the exploratory tables."""
-    from .protocol import format_family, load_protocol, protocol_tables, without_families
-
-    runs = collect_runs(folders, pool_commits)
-    families = []
-    if protocol is not None:
-        plan = load_protocol(protocol)
-        families = protocol_tables(plan, runs)
-        runs = without_families(plan, runs)
-    table = claims_table(runs, claims, keep_empty=keep_empty)
-    table["protocol"] = str(protocol) if protocol is not None else None
-    table["families"] = families
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    md, js = out / "claims.md", out / "claims.json"
-    text = format_claims(table)
-    if families:
-        head, _, rest = text.partition("**Rule.**")
-        text = (head + f"**Protocol.** `{protocol}` (docs/protocol.md): its families first, then the exploratory "
-                "tables of every other run.\n\n# Protocol families\n\n" + "".join(format_family(f) for f in families)
-                + "\n# Exploratory tables\n\n**Rule.**" + rest)
-    md.write_text(text)
-    js.write_text(json.dumps(table, indent=1, allow_nan=True) + "\n")
-    return md, js, table
-
-
 __all__ = ["ALPHA", "CLAIMS", "Claim", "ClaimsInputError", "GAP_ARMS", "LOOKS", "METRICS", "NOISE_ARMS", "Run",
            "RunSet", "SIZES", "Size", "TESTS", "VERDICT_RULE", "circle_reach_threshold", "claims_table", "collect_runs",
-           "decide", "decide_size", "default_test", "family_verdicts", "format_claims", "reach_table",
-           "sweep_command", "write_claims"]
+           "decide", "decide_size", "default_test", "family_verdicts", "format_claim_row", "format_claims", "reach_table",
+           "sweep_command"]

@@ -268,33 +268,6 @@ def protocol_tables(protocol: Protocol, runs: RunSet) -> list[dict[str, Any]]:
             if any((f.env, arm) in runs.arms for arm in (f.a, f.b))]
 
 
-def format_family(table: Mapping[str, Any]) -> str:
-    from .claims import _claim_line, _fmt
-
-    kind = table["kind"]
-    lines = [f"## {table['title']} [{kind}]", "",
-             f"Protocol family `{table['family']}`: seeds {min(table['seeds'])}-{max(table['seeds'])}, "
-             f"{table['budget']}; runs from `{table['sweep']}`. Holm family of {len(table['claims'])} at alpha = "
-             f"{table['alpha']:g}.", ""]
-    if table["reasons"]:
-        lines += ["Not confirmatory, because:", *[f"- {r}" for r in table["reasons"]], ""]
-    lines += ["| claim | metric | n (a/b) | a: mean ± 95% CI | b: mean ± 95% CI | difference a−b [CI] | relative | "
-              "test | p | Holm p | verdict | Hedges' g [95% CI] | n/arm for 80% power | "
-              "wall time per run, s: a; b (mean (min-max)) | skipped (a/b) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    lines += [_claim_line(row) for row in table["claims"]]
-    lines.append("")
-    for row in table["sizes"]:
-        lines.append(f"Size `{row['id']}`: {row['claim']}: {_fmt(row['ratio'], 3)} [{_fmt(row['ci_low'], 3)}, "
-                     f"{_fmt(row['ci_high'], 3)}] ({row['confidence']:.0%} bootstrap, n {row['n_a']}/{row['n_b']}); "
-                     f"the paper's {row['paper']:g} lies {row['paper_lies']} the interval.")
-    for row in table["reach_the_goal"]:
-        r = row["reach"]
-        lines.append(f"Reach the goal, {row['label']}: {r['k']} of {r['n']} seeds (J >= {row['threshold']:.2f}).")
-    lines.append("")
-    return "\n".join(lines)
-
-
 def without_families(protocol: Protocol, runs: RunSet) -> RunSet:
     """``runs`` less every run a family of ``protocol`` plans (its env, arms and seeds): what is left is exploratory."""
     planned = {(f.env, arm, seed) for f in protocol.families.values() for arm in (f.a, f.b) for seed in f.seeds}
@@ -303,5 +276,5 @@ def without_families(protocol: Protocol, runs: RunSet) -> RunSet:
                   runs.skipped, runs.not_started, runs.duplicates, runs.commands, runs.folders)
 
 
-__all__ = ["Family", "PROTOCOL_FILE", "Protocol", "TestSettings", "check_family", "family_table", "format_family",
-           "load_protocol", "protocol_tables", "without_families"]
+__all__ = ["Family", "PROTOCOL_FILE", "Protocol", "TestSettings", "check_family", "family_table", "load_protocol",
+           "protocol_tables", "without_families"]
