@@ -194,3 +194,15 @@ def test_map_profile(tmp_path):
     arm = res["arm7"]["instructions"]
     assert arm["total"] == arm["instructions_by_polar_iterations"][4]
     assert set(res["arm7"]["polar_iterations"]) == {"2", "3", "4"}
+
+
+def test_kinematics_backends(tmp_path):
+    """UrdfTree equals pinocchio on every robot; adam is measured where installed, its failures recorded."""
+    res, out = _run("kinematics_backends", tmp_path)
+    assert set(res) == {"iiwa", "panda", "minitaur", "minitaur_20", "xarm6_gripper"}
+    for robot, row in res.items():
+        ours = row["roscom_opt"]
+        assert ours["fk_err"] < 1e-12 and ours["jac_err"] < 1e-12 and ours["fk_err_bullet"] < 1e-6, (robot, ours)
+        assert ours["fk_instr"][0] > 0 and ours["build_s"] > 0
+        assert "error" in row["adam"] or row["adam"]["fk_instr"][0] > 0, (robot, row["adam"])
+    assert "instr: without / with cse" in out
