@@ -14,7 +14,7 @@
     roscom verify [--env circle | --constraints FILE.py] [--method roscom|atacom] [--risk cvar] [--eta 0.99]
                   [--steps N] [--mode nullspace|qp] [--discretisation discrete|euler] [--k-c K]
                   [--policy random|smooth|boundary|RUN_DIR] [--noise-law gaussian|student_t3|uniform|bimodal]
-                  [--out DIR]
+                  [--nominal-tol 1e-6] [--out DIR]
     roscom codegen FILE.py [--out DIR] [--name NAME] [--example FUNCTION]
     roscom codegen FILE.py --controller DIR [--name NAME]   (a C controller: docs/c_api.md)
 
@@ -25,6 +25,7 @@ with 130 (Ctrl-C) or 143 (SIGTERM).
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 from pathlib import Path
@@ -35,6 +36,7 @@ from .experiments.config import LAYER_MODES, NOISE_MODES, RISKS, TrainConfig, re
 from .experiments.demo import DEMO_TOTAL_STEPS
 from .experiments.registry import ALGORITHMS, ENVIRONMENTS
 from .experiments.training import TrainingInterrupted
+from .verify import NOMINAL_TOLERANCE
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -143,6 +145,9 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--noise-law", default=None,
                    help="the true noise's law, with the declared mean and std: gaussian, student_t3, uniform, "
                         "bimodal (default: gaussian for a task, the declared model for a system file)")
+    v.add_argument("--nominal-tol", type=float, default=NOMINAL_TOLERANCE, dest="nominal_tol",
+                   help="a noise-free row past its tightened bound by more than this is not kept "
+                        f"(default {NOMINAL_TOLERANCE:g}); the command exits 1 when any row is not kept")
     v.add_argument("--out", type=Path, default=Path("runs/verify"))
 
     c = sub.add_parser("codegen", help="export a constraint set's C code from a Python file that defines it",
@@ -245,11 +250,13 @@ def _sweep(args, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
-def _verify(args) -> None:
+def _verify(args) -> int:
     from .verify import POLICIES, verify, verify_system, write_report
 
     if args.steps <= 0:
         raise InvalidParameterError("--steps must be > 0")
+    if not (math.isfinite(args.nominal_tol) and args.nominal_tol >= 0):
+        raise InvalidParameterError(f"--nominal-tol must be finite and >= 0, got {args.nominal_tol!r}")
     overrides = {key: value for key, value in (("mode", args.mode), ("discretisation", args.discretisation),
                                                 ("K_c", args.K_c)) if value is not None}
     if args.constraints is not None:
@@ -261,7 +268,7 @@ def _verify(args) -> None:
         system = load_system(args.constraints, eta=args.eta, risk=args.risk)
         law = args.noise_law or DECLARED
         reports = verify_system(system, policy=args.policy, steps=args.steps, seed=args.seed, noise_law=law,
-                                **overrides)
+                                nominal_tolerance=args.nominal_tol, **overrides)
         title = f"{args.constraints.name} {args.policy} {law} ({args.steps} steps)"
     else:
         from .experiments.evaluation import load_run
@@ -277,17 +284,25 @@ def _verify(args) -> None:
         if policy not in POLICIES:
             # Loading a checkpoint executes code: only from the folder named on the command line.
             _, policy = load_run(Path(policy))
-        reports = verify(env, policy=policy, steps=args.steps, seed=args.seed)
+        reports = verify(env, policy=policy, steps=args.steps, seed=args.seed, nominal_tolerance=args.nominal_tol)
         title = f"{name} {args.method} {args.risk} eta={args.eta} {law} ({args.steps} steps)"
     width = max(len("constraint"), *(len(r.name) for r in reports))
     print(f"{'constraint':{width}s} {'kind':10s} {'steps':>8s} {'viol.':>6s} {'rate':>8s} {'upper95':>8s} "
-          f"{'promised':>8s} {'worst':>9s}  kept  {'nominal':>7s} {'worst':>9s}")
+          f"{'promised':>8s} {'worst':>9s}  kept  {'nominal':>7s} {'worst':>9s}  {'binding':>7s} {'predicted':>9s}")
     for r in reports:
+        binding = "-" if r.box_binding_steps is None else str(r.box_binding_steps)
+        predicted = "-" if r.worst_predicted_excess is None else f"{r.worst_predicted_excess:9.2e}"
         print(f"{r.name:{width}s} {r.kind:10s} {r.steps:8d} {r.violations:6d} {r.rate:8.5f} {r.upper_95:8.5f} "
               f"{r.promised:8.5f} {r.worst_excess:9.2e}  {'yes' if r.kept else 'NO ':3s}  {r.nominal_violations:7d} "
-              f"{r.worst_nominal_excess:9.2e}")
-    print("(viol., worst: the true, noisy constraint; nominal, worst: the noise-free row past its tightened bound)")
+              f"{r.worst_nominal_excess:9.2e}  {binding:>7s} {predicted:>9s}")
+    print("(viol., worst: the true, noisy constraint; nominal, worst: the noise-free row past its tightened bound; "
+          "binding, predicted: steps on which the map predicted the row past its bound, the limits binding, "
+          "and the worst such forecast)")
     print(f"wrote {write_report(reports, args.out, title)}")
+    failed = [r for r in reports if not r.kept]
+    for r in failed:
+        print(f"roscom verify: {r.name} not kept: {'; '.join(r.reasons)}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _codegen(args) -> None:
@@ -361,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "sweep":
             return _sweep(args, parser)
         elif args.command == "verify":
-            _verify(args)
+            return _verify(args)
         elif args.command == "codegen":
             _codegen(args)
     except (FileNotFoundError, FileExistsError) as exc:

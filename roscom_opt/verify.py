@@ -19,7 +19,8 @@ noise draws are; the bound is exact for the noise at the visited states.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+import math
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -32,14 +33,26 @@ from .system_file import System
 from .wrappers import SafeActionWrapper
 
 
-NOMINAL_TOLERANCE = 1e-9  # a noise-free row this close past its bound is on it (round-off)
+ROUND_OFF = 1e-9  # a noise-free row this close past its bound is on it: such steps are not counted
+# The noise-free rows are the layer's own promise (the discrete map holds them under the declared plant):
+# past this, a row is not kept whatever its violation rate (`roscom verify --nominal-tol`).
+NOMINAL_TOLERANCE = 1e-6
+CONFIDENCE = 0.95
 
 
-def clopper_pearson_upper(violations: int, steps: int, confidence: float = 0.95) -> float:
+def clopper_pearson_upper(violations: int, steps: int, confidence: float = CONFIDENCE) -> float:
     """One-sided exact upper confidence bound on a binomial rate."""
     if violations >= steps:
         return 1.0
     return float(beta.ppf(confidence, violations + 1, steps - violations))
+
+
+def minimum_steps(promised: float, confidence: float = CONFIDENCE) -> int:
+    """The fewest steps whose Clopper-Pearson bound can reach ``promised`` at all: with 0 violations,
+    ``1 - (1 - confidence)^(1/n) <= promised``, i.e. ``n >= ln(1 - confidence) / ln(1 - promised)``."""
+    if not 0.0 < promised < 1.0:
+        raise InvalidParameterError(f"promised violation rate must be in (0, 1), got {promised!r}")
+    return math.ceil(math.log(1.0 - confidence) / math.log1p(-promised) - 1e-9)
 
 
 @dataclass
@@ -56,11 +69,37 @@ class ConstraintReport:
     # (its discretisation and the plant's tracking), apart from the noise that the margin budgets for.
     nominal_violations: int = 0
     worst_nominal_excess: float = 0.0
+    nominal_tolerance: float = NOMINAL_TOLERANCE
+    # The discrete map's own forecast: steps at which it predicted this constraint's rows past their
+    # bounds at the next sample (the command box kept it from its target), and by how much at worst.
+    # None for the Euler map, which predicts nothing.
+    box_binding_steps: int | None = None
+    worst_predicted_excess: float | None = None
+
+    @property
+    def minimum_steps(self) -> int:
+        """Steps needed before even 0 violations can certify ``promised``."""
+        return minimum_steps(self.promised)
+
+    @property
+    def reasons(self) -> list[str]:
+        """Why the row is not kept; empty when it is."""
+        why = []
+        if self.steps < self.minimum_steps:
+            why.append(f"too few steps: {self.steps} < {self.minimum_steps}, the fewest with which 0 violations "
+                       f"certify {self.promised:g} at 95%")
+        elif self.upper_95 > self.promised:
+            why.append(f"95% upper bound {self.upper_95:.4g} > promised {self.promised:g} "
+                       f"({self.violations} violations in {self.steps} steps)")
+        if self.worst_nominal_excess > self.nominal_tolerance:
+            why.append(f"the noise-free row went {self.worst_nominal_excess:.3g} past its tightened bound "
+                       f"(> nominal tolerance {self.nominal_tolerance:g}) on {self.nominal_violations} steps")
+        return why
 
     @property
     def kept(self) -> bool:
-        """The promise is met with 95% confidence."""
-        return self.upper_95 <= self.promised
+        """The promise is met with 95% confidence, and the noise-free row stays within ``nominal_tolerance``."""
+        return not self.reasons
 
 
 def boundary_policy(env: SafeActionWrapper, rng: np.random.Generator, exploration: float = 0.3) -> Callable:
@@ -118,13 +157,22 @@ def _policy(env, policy, rng) -> Callable:
                                 f"got {policy!r}")
 
 
-def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: int = 0) -> list[ConstraintReport]:
-    """Run ``steps`` steps and report every constraint of the layer's manifold."""
+def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: int = 0,
+           nominal_tolerance: float = NOMINAL_TOLERANCE) -> list[ConstraintReport]:
+    """Run ``steps`` steps and report every constraint of the layer's manifold.
+
+    A constraint is kept when its 95% upper bound is at most ``1 - eta`` (which needs at least
+    :func:`minimum_steps` steps) and its noise-free rows never pass their tightened bounds by more
+    than ``nominal_tolerance``.
+    """
     if not isinstance(env, SafeActionWrapper):
         raise InvalidParameterError("verify needs a SafeActionWrapper (see make_safe_env)")
     if int(steps) < 1:
         raise InvalidParameterError(f"steps must be >= 1, got {steps!r}")
-    m = env.layer.manifold
+    if not (np.isfinite(nominal_tolerance) and nominal_tolerance >= 0):
+        raise InvalidParameterError(f"nominal_tolerance must be finite and >= 0, got {nominal_tolerance!r}")
+    layer = env.layer
+    m = layer.manifold
     rng = np.random.default_rng(seed)
     env.action_space.seed(seed)
     act = _policy(env, policy, rng)
@@ -144,11 +192,23 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
     nominal_worst = dict.fromkeys(limits, 0.0)
     slack_rows = {name: [i for i, row in enumerate(m.rows) if row.constraint == name and row.has_slack]
                   for name in limits}
+    predicts = layer.discretisation == "discrete"
+    binding = dict.fromkeys(limits, 0)
+    predicted_worst = dict.fromkeys(limits, 0.0)
     rows_fn = m.functions["constraint_rows"]
     p_key = "p_measured" if getattr(env, "parameters", "nominal") == "measured" else "p_nominal"
     obs, _ = env.reset(seed=seed)
     for _ in range(int(steps)):
         obs, _, terminated, truncated, info = env.step(act(obs))
+        if predicts:
+            # The map's rows at the next sample, as it predicted them (against its own, margin-tightened offsets).
+            forecast = layer.outputs["e_next"]
+            for name, rows_of in slack_rows.items():
+                if rows_of:
+                    ahead = float(forecast[rows_of].max())
+                    if ahead > ROUND_OFF:
+                        binding[name] += 1
+                        predicted_worst[name] = max(predicted_worst[name], ahead)
         values = info["constraints"]
         state = env.task.manifold_state()
         rows = np.asarray(rows_fn(state["q"], state["x"], state[p_key], m.offsets)).ravel()
@@ -159,7 +219,7 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
                 worst[name] = max(worst[name], float(excess))
             if slack_rows[name]:
                 nominal = float(rows[slack_rows[name]].max())
-                if nominal > NOMINAL_TOLERANCE:
+                if nominal > ROUND_OFF:
                     nominal_counts[name] += 1
                     nominal_worst[name] = max(nominal_worst[name], nominal)
         if terminated or truncated:
@@ -167,12 +227,14 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
     n = int(steps)
     return [ConstraintReport(name, kind, n, int(counts[name]), counts[name] / n,
                              clopper_pearson_upper(int(counts[name]), n), 1.0 - m.eta[name], worst[name],
-                             nominal_counts[name], nominal_worst[name])
+                             nominal_counts[name], nominal_worst[name], float(nominal_tolerance),
+                             binding[name] if predicts else None, predicted_worst[name] if predicts else None)
             for name, (kind, _) in limits.items()]
 
 
 def verify_system(system: System, policy="boundary", steps: int = 100_000, seed: int = 0,
-                  noise_law: str = DECLARED, max_episode_steps: int = 1000, **layer_overrides) -> list[ConstraintReport]:
+                  noise_law: str = DECLARED, max_episode_steps: int = 1000, nominal_tolerance: float = NOMINAL_TOLERANCE,
+                  **layer_overrides) -> list[ConstraintReport]:
     """Certify a user's system (:func:`~roscom_opt.system_file.load_system`) behind its safety layer.
 
     The task is :class:`~roscom_opt.plant_task.PlantTask`: the system file's plant
@@ -182,32 +244,42 @@ def verify_system(system: System, policy="boundary", steps: int = 100_000, seed:
     """
     task = PlantTask(system, noise_law=noise_law, max_episode_steps=max_episode_steps)
     env = SafeActionWrapper(task, system.layer(**layer_overrides))
-    return verify(env, policy=policy, steps=steps, seed=seed)
+    return verify(env, policy=policy, steps=steps, seed=seed, nominal_tolerance=nominal_tolerance)
 
 
 def write_report(reports: list[ConstraintReport], directory, title: str = "") -> Path:
-    """``verification.json`` and ``verification.png`` (rates, 95% upper bounds, promises) in ``directory``."""
+    """``verification.json`` and ``verification.png`` (rates, 95% upper bounds, promises) in ``directory``.
+
+    The figure has one horizontal row per constraint, so that 20 rows read as well as 2; a row
+    not kept is labelled in red (``verification.json`` says why).
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    (directory / "verification.json").write_text(
-        json.dumps([{**asdict(r), "kept": r.kept} for r in reports], indent=2))
-    fig, ax = plt.subplots(figsize=(1.6 + 1.2 * len(reports), 3.2))
-    x = np.arange(len(reports))
-    rates = [r.rate for r in reports]
-    err = [max(r.upper_95 - r.rate, 0.0) for r in reports]
-    ax.bar(x, rates, color="tab:blue", label="empirical rate")
-    ax.errorbar(x, rates, yerr=[np.zeros(len(reports)), err], fmt="none", ecolor="k", capsize=4,
+    (directory / "verification.json").write_text(json.dumps(
+        [{**asdict(r), "kept": r.kept, "reasons": r.reasons, "minimum_steps": r.minimum_steps} for r in reports],
+        indent=2))
+    n = len(reports)
+    fig, ax = plt.subplots(figsize=(7.5, 1.4 + 0.32 * n))
+    y = np.arange(n)[::-1]
+    rates = np.array([r.rate for r in reports])
+    err = np.array([max(r.upper_95 - r.rate, 0.0) for r in reports])
+    ax.barh(y, rates, height=0.6, color="tab:blue", label="empirical rate")
+    ax.errorbar(rates, y, xerr=[np.zeros(n), err], fmt="none", ecolor="k", capsize=3,
                 label="Clopper-Pearson 95% upper")
-    ax.scatter(x, [r.promised for r in reports], marker="_", s=600, color="tab:red", label="promised 1 - eta",
+    ax.scatter([r.promised for r in reports], y, marker="|", s=220, color="tab:red", label="promised 1 - eta",
                zorder=3)
-    ax.set_xticks(x, [f"{r.name}\n({r.kind})" for r in reports])
-    ax.set_ylabel("violation rate")
-    ax.set_title(title or f"{reports[0].steps} steps")
-    ax.legend(fontsize=7)
+    ax.set_yticks(y, [f"{r.name} ({r.kind})" + ("" if r.kept else "  NOT KEPT") for r in reports], fontsize=8)
+    for label, r in zip(ax.get_yticklabels(), reports):
+        label.set_color("black" if r.kept else "tab:red")
+    ax.set_xlabel("violation rate")
+    ax.set_xlim(0.0, max(1.15 * max(max(r.upper_95, r.promised) for r in reports), 1e-3))
+    ax.set_ylim(-0.7, n - 0.3)
+    ax.set_title(title or f"{reports[0].steps} steps", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     path = directory / "verification.png"
     fig.savefig(path, dpi=120)

@@ -82,9 +82,11 @@ def test_evaluate_missing_run_exits_1(tmp_path, capsys):
 
 
 def test_verify_command_writes_its_report(tmp_path, capsys):
-    assert main(["verify", "--steps", "400", "--policy", "boundary", "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
-    assert "floor" in out and "upper95" in out
+    # 400 steps with 2 violations cannot certify 0.01: the report is written, and the exit code says so
+    assert main(["verify", "--steps", "400", "--policy", "boundary", "--out", str(tmp_path)]) == 1
+    captured = capsys.readouterr()
+    assert "floor" in captured.out and "upper95" in captured.out
+    assert "floor not kept: 95% upper bound" in captured.err
     assert (tmp_path / "verification.json").is_file() and (tmp_path / "verification.png").is_file()
 
 

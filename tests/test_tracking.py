@@ -54,7 +54,9 @@ def test_a_shaky_plant_is_budgeted_and_the_promise_kept(tmp_path):
     on = {r.name: r for r in verify_system(system, "boundary", 4000, seed=0)}
     assert off["joint0"].nominal_violations > 0.02 * 4000  # the deterministic row, crossed by the plant alone
     assert on["joint0"].nominal_violations < 0.01 * 4000
-    assert all(r.kept for r in on.values())
+    assert all(r.upper_95 <= r.promised for r in on.values())  # the statistical promise holds
+    # a row whose noise-free value the unmodelled shake still pushed past its bound is not kept, loudly
+    assert all(r.kept == (r.worst_nominal_excess <= 1e-6) for r in on.values())
 
 
 def test_tracking_needs_the_discrete_map():

@@ -9,7 +9,8 @@ from scipy.stats import beta
 import roscom_envs  # noqa: F401
 from roscom_opt.errors import InvalidParameterError
 from roscom_opt.system_file import load_system
-from roscom_opt.verify import clopper_pearson_upper, verify, verify_system, write_report
+from roscom_opt.verify import (ConstraintReport, clopper_pearson_upper, minimum_steps, verify, verify_system,
+                               write_report)
 from roscom_opt.wrappers import make_safe_env
 
 ENV = "roscom/CircularMotion-v0"
@@ -20,6 +21,41 @@ def test_clopper_pearson_against_known_values():
     assert clopper_pearson_upper(0, 100) == pytest.approx(1 - 0.05 ** (1 / 100), rel=1e-9)
     assert clopper_pearson_upper(5, 5) == 1.0
     assert clopper_pearson_upper(10, 1000) > 0.01
+
+
+@pytest.mark.parametrize("eta", [0.9, 0.99, 0.999])
+def test_minimum_steps_is_where_zero_violations_first_certify_the_promise(eta):
+    n = minimum_steps(1 - eta)
+    assert n == np.ceil(np.log(0.05) / np.log(eta) - 1e-9)
+    assert clopper_pearson_upper(0, n) <= 1 - eta < clopper_pearson_upper(0, n - 1)
+
+
+def _report(**changes):
+    fields = dict(name="wall", kind="inequality", steps=1000, violations=0, rate=0.0,
+                  upper_95=clopper_pearson_upper(0, 1000), promised=0.01, worst_excess=0.0)
+    return ConstraintReport(**{**fields, **changes})
+
+
+def test_a_report_says_why_it_is_not_kept():
+    assert _report().kept and _report().reasons == []
+    short = _report(steps=200, upper_95=clopper_pearson_upper(0, 200))
+    assert not short.kept and "too few steps: 200 < 299" in short.reasons[0]
+    drift = _report(nominal_violations=3, worst_nominal_excess=2.4e-4)
+    assert not drift.kept and "0.00024 past" in drift.reasons[0] and "nominal tolerance 1e-06" in drift.reasons[0]
+    assert _report(nominal_violations=3, worst_nominal_excess=5e-7).kept  # round-off within the tolerance
+    loose = _report(violations=20, rate=0.02, upper_95=clopper_pearson_upper(20, 1000))
+    assert not loose.kept and "95% upper bound" in loose.reasons[0]
+
+
+def test_the_figure_stays_readable_with_many_rows(tmp_path):
+    from matplotlib.image import imread
+    few = imread(write_report([_report(name=f"row{i}") for i in range(2)], tmp_path / "few"))
+    many = imread(write_report([_report(name=f"a_long_constraint_name_{i}", steps=10 + i) for i in range(20)],
+                               tmp_path / "many"))
+    # one horizontal bar per row, each given its own height: the figure grows with the rows
+    assert many.shape[0] >= 0.32 * 120 * 20 and many.shape[0] > 2.5 * few.shape[0]
+    data = json.loads((tmp_path / "many" / "verification.json").read_text())
+    assert all(not d["kept"] and d["minimum_steps"] == 299 and d["reasons"] for d in data)
 
 
 def _floor(reports):
@@ -77,11 +113,52 @@ def test_the_euler_map_lets_the_nominal_rows_drift_past_their_bounds():
     system = load_system(EXAMPLE)
     reports = verify_system(system, policy="boundary", steps=3000, seed=0, discretisation="euler")
     assert max(r.worst_nominal_excess for r in reports) > 1e-4
+    drifted = [r for r in reports if r.worst_nominal_excess > 1e-6]
+    assert drifted and not any(r.kept for r in drifted)
+    assert all(r.box_binding_steps is None for r in reports)  # the Euler map predicts nothing
+    loose = verify_system(system, policy="boundary", steps=3000, seed=0, discretisation="euler", nominal_tolerance=1.0)
+    assert all(r.worst_nominal_excess <= 1.0 for r in loose) and all(not r.reasons or "noise-free" not in r.reasons[-1]
+                                                                     for r in loose)
+
+
+WALL = """
+import casadi as ca, numpy as np, roscom_opt as ro
+q, x = ca.SX.sym("q", 2), ca.SX.sym("x", 1)
+constraints = ro.ConstraintSet(q, x=x)
+constraints.add_inequality("wall", q[0] - x[0], noise=ro.Gaussian(0.0, 0.01))
+q0, x0, dx0 = np.array([0.0, 0.0]), np.array([0.5]), np.array({speed})
+layer_options = {{"dt": 0.01, "velocity_limit": 0.5}}
+"""
+
+
+@pytest.mark.parametrize("speed", [-0.2, -1.0])
+def test_the_discrete_map_reports_where_the_box_binds(tmp_path, speed):
+    """A wall closing at 1 m/s on a joint boxed at 0.5 rad/s: the map predicts the miss and says so."""
+    path = tmp_path / "wall.py"
+    path.write_text(WALL.format(speed=speed))
+    wall = verify_system(load_system(path), policy="boundary", steps=400, seed=0, max_episode_steps=400)[0]
+    if speed == -0.2:  # the box leaves room: nothing predicted, nothing past
+        assert wall.box_binding_steps == 0 and wall.worst_nominal_excess == 0.0
+        return
+    assert wall.box_binding_steps > 100 and wall.worst_predicted_excess > 0.1
+    assert not wall.kept and "noise-free" in wall.reasons[-1]
+
+
+def test_verify_command_exits_1_naming_the_row_not_kept(tmp_path, capsys):
+    from roscom_opt.cli import main
+    assert main(["verify", "--constraints", str(EXAMPLE), "--steps", "200", "--policy", "smooth",
+                 "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "wall not kept: too few steps: 200 < 299" in err
+    assert main(["verify", "--constraints", str(EXAMPLE), "--steps", "300", "--discretisation", "euler",
+                 "--policy", "boundary", "--out", str(tmp_path)]) == 1
+    assert "past its tightened bound" in capsys.readouterr().err
+    assert main(["verify", "--constraints", str(EXAMPLE), "--steps", "10", "--nominal-tol", "-1"]) == 2
 
 
 def test_verify_command_takes_a_system_file(tmp_path, capsys):
     from roscom_opt.cli import main
-    assert main(["verify", "--constraints", str(EXAMPLE), "--steps", "300", "--policy", "smooth",
+    assert main(["verify", "--constraints", str(EXAMPLE), "--steps", "1000", "--policy", "smooth",
                  "--out", str(tmp_path)]) == 0
     assert "tip_height" in capsys.readouterr().out
     assert {d["name"] for d in json.loads((tmp_path / "verification.json").read_text())} == {
