@@ -2,7 +2,7 @@
 
 The PyPI ``pin`` wheel ships without ``pinocchio.casadi``, so the URDF is
 parsed here with :mod:`xml.etree` and composed from CasADi expressions
-(``docs/architecture.md`` item 10 says why neither pinocchio nor
+(``docs/architecture.md`` items 10 and 13 say why neither pinocchio nor
 adam-robotics does it). A :class:`UrdfTree` holds numbers only (joint
 origins, axes, limits, mimic couplings); expressions are built when a frame
 is asked for, which a caller does once, at set-up, before wrapping them in a
