@@ -39,6 +39,13 @@ import numpy as np
 from ..errors import InvalidParameterError
 
 
+class _Record:
+    """A test's result as a frozen dataclass that also serialises to a plain dict (claims.json)."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
 def finite(values: Sequence[float]) -> np.ndarray:
     """The finite entries of ``values`` as a flat float array."""
     a = np.asarray(values, dtype=float).ravel()
@@ -71,7 +78,7 @@ def t_interval(values, confidence: float = 0.95, axis: int = 0) -> tuple[np.ndar
 
 
 @dataclass(frozen=True)
-class WelchResult:
+class WelchResult(_Record):
     """Welch's test of ``mean(a) == mean(b)``: ``diff = mean(a) - mean(b)`` and its interval."""
 
     n_a: int
@@ -85,9 +92,6 @@ class WelchResult:
     df: float
     p: float
     confidence: float
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def welch(a: Sequence[float], b: Sequence[float], confidence: float = 0.95) -> WelchResult:
@@ -135,7 +139,7 @@ def hedges_correction(df: float) -> float:
 
 
 @dataclass(frozen=True)
-class EffectSize:
+class EffectSize(_Record):
     """Hedges' g of ``a`` against ``b`` (positive: ``a`` is larger) and its confidence interval."""
 
     g: float
@@ -144,9 +148,6 @@ class EffectSize:
     d: float            # Cohen's d, uncorrected
     confidence: float
     method: str = "noncentral t"
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def hedges_g(a: Sequence[float], b: Sequence[float], confidence: float = 0.95) -> EffectSize:
@@ -242,7 +243,7 @@ def n_for_power(effect: float, power: float = 0.8, alpha: float = 0.05, n_max: i
 
 
 @dataclass(frozen=True)
-class Proportion:
+class Proportion(_Record):
     """``k`` of ``n`` and its Wilson score interval."""
 
     k: int
@@ -251,9 +252,6 @@ class Proportion:
     ci_low: float
     ci_high: float
     confidence: float
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def wilson_interval(k: int, n: int, confidence: float = 0.95) -> Proportion:
@@ -285,7 +283,7 @@ def fraction_at_least(values: Sequence[float], threshold: float, confidence: flo
 
 
 @dataclass(frozen=True)
-class PermutationResult:
+class PermutationResult(_Record):
     """The permutation test of ``mean(a) == mean(b)`` (two-sided, statistic ``mean(a) - mean(b)``)."""
 
     n_a: int
@@ -294,9 +292,6 @@ class PermutationResult:
     p: float
     exact: bool         # every relabelling enumerated, else ``resamples`` random ones
     resamples: int
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def permutation_test(a: Sequence[float], b: Sequence[float], resamples: int = 100_000, seed: int = 0,
@@ -343,7 +338,7 @@ def permutation_test(a: Sequence[float], b: Sequence[float], resamples: int = 10
 
 
 @dataclass(frozen=True)
-class FisherResult:
+class FisherResult(_Record):
     """Fisher's exact test of ``k_a / n_a == k_b / n_b``; ``diff`` is the difference of the fractions."""
 
     k_a: int
@@ -352,9 +347,6 @@ class FisherResult:
     n_b: int
     diff: float
     p: float
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def fisher_exact(k_a: int, n_a: int, k_b: int, n_b: int) -> FisherResult:
@@ -379,7 +371,7 @@ def fisher_exact(k_a: int, n_a: int, k_b: int, n_b: int) -> FisherResult:
 
 
 @dataclass(frozen=True)
-class TostResult:
+class TostResult(_Record):
     """Two one-sided Welch tests that ``|mean(a) - mean(b)| < margin``; ``p`` is the larger one-sided p."""
 
     diff: float
@@ -390,9 +382,6 @@ class TostResult:
     p_lower: float      # H0: diff <= -margin
     p_upper: float      # H0: diff >= +margin
     alpha: float
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def tost(a: Sequence[float], b: Sequence[float], margin: float, alpha: float = 0.05) -> TostResult:
@@ -439,7 +428,7 @@ def holm(p_values: Sequence[float]) -> list[float]:
 
 
 @dataclass(frozen=True)
-class RatioInterval:
+class RatioInterval(_Record):
     """``mean(a) / mean(b)`` and its percentile bootstrap interval."""
 
     ratio: float
@@ -447,9 +436,6 @@ class RatioInterval:
     ci_high: float
     confidence: float
     resamples: int
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
     def place(self, value: float) -> str:
         """Where ``value`` (a claimed ratio) lies: ``"inside"``, ``"below"`` or ``"above"`` the interval."""
