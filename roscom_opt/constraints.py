@@ -125,6 +125,21 @@ class ConstraintSet:
                 f"constraint {name!r}: noise must be a roscom_opt noise model (Gaussian, Samples, OnlineGaussian), got {noise!r}")
         return noise
 
+    def __getstate__(self) -> dict:
+        """The set without CasADi symbols (which pickle only inside a casadi context): one serialised
+        Function of ``(q, x, p)`` holds every expression, rebuilt on the symbols it comes back with."""
+        items = list(self._constraints.values())
+        exprs = ca.Function("constraint_set", [self.q, self.x, self.p], [c.expr for c in items])
+        return {"exprs": exprs.serialize(),
+                "constraints": [(c.name, c.kind, c.noise, c.tolerance) for c in items]}
+
+    def __setstate__(self, state: dict) -> None:
+        exprs = ca.Function.deserialize(state["exprs"])
+        q, x, p = exprs.sx_in()
+        self.__init__(q, x if x.numel() else None, p if p.numel() else None)
+        for (name, kind, noise, tolerance), expr in zip(state["constraints"], exprs.call([q, x, p])):
+            self._add(Constraint(name, kind, expr, noise, tolerance))
+
     def __len__(self) -> int:
         return len(self._constraints)
 

@@ -40,8 +40,9 @@ _INPUTS = {"q": "ws->q", "s": "ws->s", "x": "ws->x", "p": "ws->p", "r": "ws->r",
            "psi_prev": "ws->psi_prev", "predicted_prev": "ws->predicted_prev"}
 # Return codes (templates/controller.h).
 WARN_BASIS_RESET, WARN_RANK_DEFICIENT, WARN_BOX_BINDING, WARN_CASCADE_RESTART, WARN_START_OUTSIDE = 1, 2, 4, 8, 16
+WARN_ACTION_CLIPPED, WARN_TRACKING_CAPPED, WARN_INFEASIBLE = 32, 64, 128
 ERR_NULL_ARGUMENT, ERR_NOT_INITIALISED, ERR_NONFINITE_INPUT, ERR_NONFINITE_OUTPUT, ERR_BASIS, ERR_EVALUATION, \
-    ERR_PARAMETER = -1, -2, -3, -4, -5, -6, -7
+    ERR_PARAMETER, ERR_ACTION_RANGE, ERR_INFEASIBLE = -1, -2, -3, -4, -5, -6, -7, -8, -9
 ARGUMENTS = {1: "alpha", 2: "q", 3: "dq", 4: "x", 5: "dx", 6: "p", 7: "u", 8: "r", 9: "workspace", 10: "params"}
 PARAMETERS = {1: "dt", 2: "K_c", 3: "K_v", 4: "velocity_limit", 5: "acceleration_limit", 6: "action_scale",
               7: "offsets", 8: "tracking"}
@@ -63,6 +64,9 @@ class StepOptions:
     tracking_refresh: int
     tracking_kappa: np.ndarray
     tracking_sigma: np.ndarray
+    tracking_cap: np.ndarray
+    strict_actions: bool = False
+    strict: bool = False
 
 
 class ControllerSource:
@@ -175,7 +179,9 @@ class ControllerSource:
             f"  .tracking_min_samples = {int(options.tracking_min_samples)}",
             f"  .tracking_refresh = {int(options.tracking_refresh)}",
             f"  .tracking_kappa = {array(options.tracking_kappa, m.n_rows)}",
-            f"  .tracking_sigma = {array(options.tracking_sigma, m.n_rows)}"])
+            f"  .tracking_sigma = {array(options.tracking_sigma, m.n_rows)}",
+            f"  .tracking_cap = {array(options.tracking_cap, m.n_rows)}",
+            f"  .strict_actions = {int(options.strict_actions)}", f"  .strict = {int(options.strict)}"])
         text = self._substitute((TEMPLATES / "controller_params.c").read_text(), source)
         text = text.replace("@PARAMS@", params)
         for key, n in (("q0", m.nq), ("dq0", m.nq), ("x0", m.nx), ("dx0", m.nx), ("p0", m.np)):
@@ -205,6 +211,7 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
                                     "the null-space map; the QP projection stays in Python (SafetyLayer)")
     name = check_name(name)
     layer = system.layer(compiled=False)  # checks every option, names a bad level or limit
+    layer.reset(system.q0, system.dq0, system.x0, system.p0, system.dx0)  # the tracking cap at the start
     directory = Path(directory)
     source = ControllerSource(system.manifold, layer.level, layer.discretisation, name)
     label = Path(str(path)).name
@@ -228,12 +235,15 @@ def _structs(nq: int, action_dim: int, n_rows: int):
                     ("acceleration_limit", d * max(nq, 1)), ("action_scale", d * max(action_dim, 1)),
                     ("offsets", d * max(n_rows, 1)), ("tracking", ctypes.c_int),
                     ("tracking_min_samples", ctypes.c_long), ("tracking_refresh", ctypes.c_long),
-                    ("tracking_kappa", d * max(n_rows, 1)), ("tracking_sigma", d * max(n_rows, 1))]
+                    ("tracking_kappa", d * max(n_rows, 1)), ("tracking_sigma", d * max(n_rows, 1)),
+                    ("tracking_cap", d * max(n_rows, 1)), ("strict_actions", ctypes.c_int), ("strict", ctypes.c_int)]
 
     class Diagnostics(ctypes.Structure):
         _fields_ = [("steps", ctypes.c_long), ("basis_resets", ctypes.c_long), ("cascade_restarts", ctypes.c_long),
                     ("smallest_pivot", d), ("predicted_excess", d), ("tracking_margin", d), ("start_violation", d),
-                    ("rank_deficient", ctypes.c_int), ("bad_argument", ctypes.c_int), ("status", ctypes.c_int)]
+                    ("actions_clipped", ctypes.c_long), ("infeasible_steps", ctypes.c_long),
+                    ("tracking_capped", ctypes.c_int), ("rank_deficient", ctypes.c_int), ("bad_argument", ctypes.c_int),
+                    ("status", ctypes.c_int)]
 
     class Head(ctypes.Structure):  # the workspace's first members, as templates/controller.h lays them out
         _fields_ = [("params", Params), ("diagnostics", Diagnostics), ("ready", ctypes.c_int),
@@ -257,13 +267,16 @@ class CompiledStep:
         self._step.argtypes, self._step.restype = [vp] * 8, c_int
         self._reset = getattr(lib, f"{prefix}_reset")
         self._reset.argtypes, self._reset.restype = [vp] * 6, c_int
+        self._set_offsets = getattr(lib, f"{prefix}_set_offsets")
+        self._set_offsets.argtypes, self._set_offsets.restype = [vp] * 2, c_int
         self._init = getattr(lib, f"{prefix}_init_params")
         self._init.argtypes, self._init.restype = [vp] * 6, c_int
         size = getattr(lib, f"{prefix}_workspace_size")
         size.restype = ctypes.c_ulong
         member = getattr(lib, f"{prefix}_member")
         member.argtypes, member.restype = [vp, ctypes.c_char_p, ctypes.POINTER(ctypes.c_long)], vp
-        self._memory = np.zeros(int(size()) + 64, dtype=np.uint8)
+        self._size = int(size())
+        self._memory = np.zeros(self._size + 64, dtype=np.uint8)
         address = self._memory.ctypes.data
         self.address = address + (-address) % 64
         Params, Diagnostics, Head = _structs(manifold.nq, manifold.tangent_dim, manifold.n_rows)
@@ -291,18 +304,28 @@ class CompiledStep:
         p.dt, p.K_c, p.K_v = o.dt, o.K_c, o.K_v
         for field, values in (("velocity_limit", o.velocity_limit), ("acceleration_limit", o.acceleration_limit),
                               ("action_scale", o.action_scale), ("offsets", o.offsets),
-                              ("tracking_kappa", o.tracking_kappa), ("tracking_sigma", o.tracking_sigma)):
+                              ("tracking_kappa", o.tracking_kappa), ("tracking_sigma", o.tracking_sigma),
+                              ("tracking_cap", o.tracking_cap)):
             target = getattr(p, field)
             for i, v in enumerate(np.asarray(values, dtype=float).reshape(-1)):
                 target[i] = v
         p.tracking, p.tracking_min_samples, p.tracking_refresh = int(o.tracking), o.tracking_min_samples, \
             o.tracking_refresh
+        p.strict_actions, p.strict = int(o.strict_actions), int(o.strict)
 
     def reset(self, q, dq, x, dx, p) -> int:
         return self._reset(self.address, q, dq, x, dx, p)
 
+    def set_offsets(self, r) -> int:
+        return self._set_offsets(self.address, r)
+
     def step(self, alpha, q, dq, x, dx, p, u) -> int:
         return self._step(self.address, alpha, q, dq, x, dx, p, u)
+
+    @property
+    def memory(self) -> np.ndarray:
+        """The workspace's bytes (a view): a copy of them is the controller's whole state."""
+        return self._memory[self.address - self._memory.ctypes.data:][:self._size]
 
     @property
     def ready(self) -> bool:

@@ -104,3 +104,24 @@ class KinematicsError(RoscomError, ValueError):
 
 class MissingDependencyError(RoscomError, ImportError):
     """An optional feature was asked for whose package is not installed; the message names the extra."""
+
+
+class EmptySetError(RoscomError, ValueError):
+    """The tightened set has no point: its rows contradict each other (not merely a start outside them).
+
+    ``excess`` maps each row that stays positive at the best point found to how far it misses there;
+    ``point`` is that point (``q``).
+    """
+
+    def __init__(self, message: str, excess: dict[str, float], point=None):
+        super().__init__(message)
+        self.excess = dict(excess)
+        self.point = point
+
+
+class InfeasibleError(RoscomError, RuntimeError):
+    """A strict layer met an empty set at run time, or was given offsets that empty it."""
+
+
+class InfeasibleWarning(RuntimeWarning):
+    """Rows in conflict have missed their targets for several steps in a row: the set is empty here."""

@@ -19,10 +19,12 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from .errors import (ActionError, CodegenError, CompilerNotFoundError, InvalidParameterError, QPSolverError,
-                     StartOutsideError, StartOutsideWarning, StateError, shown)
+from .errors import (ActionError, CodegenError, CompilerNotFoundError, EmptySetError, InfeasibleError,
+                     InfeasibleWarning, InvalidParameterError, QPSolverError, StartOutsideError, StartOutsideWarning,
+                     StateError, shown)
 from . import controller as c_step
 from .discrete import DISCRETISATIONS
+from .feasibility import local_search, phase1
 from .fastcall import BoundFunction
 from .manifold import ConstraintManifold
 from .qp import ProjectionQP
@@ -37,6 +39,11 @@ START_TOLERANCE = 1e-9  # a start this close to a bound counts as on it (round-o
 # A slack past this has run away: h(s) would claim 5e5 of room, where rows are metres or radians
 # (their rates at the acceleration level). Only a plant that stopped following the commands gets there.
 SLACK_LIMIT = 1e3
+NONFINITE_WHY = (": a row or its gradient is undefined or overflows there (refused; the layer "
+                 "is as it was)")
+BOX_TOLERANCE = 1e-9  # a predicted excess past this is the box binding (templates/controller.c)
+INFEASIBLE_STEPS = 10  # rank-deficient steps missing their targets in a row: the set is empty here
+TRACKING_CAP_SHARE = 0.5  # the default tracking cap: this share of the set's depth (roscom_opt.tracking)
 
 
 def _stage(value, target: np.ndarray, name: str) -> None:
@@ -84,18 +91,37 @@ class SafetyLayer:
         each step's innovation ``e(measured) - e(predicted)`` of every slack row is estimated online
         and the row tightened for it. An ideal plant gets no margin. Default: on with the discrete map
         (it needs its prediction), off with the Euler map.
+    tracking_cap: the largest tracking margin of each slack row, so that a plant that stops following
+        the commands cannot tighten the set until it is empty: ``None`` (default) takes half of each row's
+        room at the point of the set found deepest by a phase-1 NLP at the first reset's ``x`` and ``p``
+        (:meth:`ConstraintManifold.check_feasible`), so that the set keeps that point with every margin at its cap;
+        a number or one per row sets it; ``inf`` leaves it unbounded. A margin held at its cap sets
+        ``diagnostics["tracking_capped"]`` (C: ``WARN_TRACKING_CAPPED``) and the layer keeps commanding.
+    strict_actions: an action outside ``[-1, 1]`` is clipped into it and counted
+        (``diagnostics["actions_clipped"]``; C: ``WARN_ACTION_CLIPPED``), as the ATACOM reference does;
+        with ``strict_actions=True`` it raises :class:`ActionError` instead.
+    strict: rows in conflict (rank lost) that miss their sampled targets for ``INFEASIBLE_STEPS`` steps
+        in a row mean that the tightened set is empty where the robot is: the layer warns
+        (:class:`InfeasibleWarning`, once an episode; C: ``WARN_INFEASIBLE``) and goes on commanding its
+        least-squares compromise, or with ``strict=True`` raises :class:`InfeasibleError`.
     qp_solver, qp_gamma, qp_fallback: QP mode backend, inequality decay rate, and what a failed
         solve returns: the null-space command, a stop, or a :class:`QPSolverError`. The default
         backend is DAQP (persistent, warm-started): on the 7-joint arm's QPs it was 5.2x faster
         than persistent OSQP at 1e-9 and more accurate (``BENCHMARKS.md``); ``"osqp"``, the
         design card's choice, and any qpsolvers backend remain available.
+
+    A call that raises leaves the layer exactly as it was (state, slack, basis, cascade memory, tracking
+    estimate, counters): the next step runs as if the failed one had not been made.
     """
 
     def __init__(self, manifold: ConstraintManifold, dt: float, level: str = "velocity", mode: str = "nullspace",
                  K_c: float = 10.0, K_v: float = 20.0, velocity_limit=None, acceleration_limit=None,
                  action_scale=None, compiled="auto", qp_solver: str = "daqp", qp_gamma: float | None = None,
                  qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9, discretisation: str = "discrete",
-                 tracking_margin: bool | None = None):
+                 tracking_margin: bool | None = None, tracking_cap=None, strict_actions: bool = False,
+                 strict: bool = False):
+        # A copy (pickle, deepcopy) is this constructor called again, then the carried state put back.
+        self._arguments = {k: v for k, v in locals().items() if k not in ("self", "manifold", "__class__")}
         if not isinstance(manifold, ConstraintManifold):
             raise InvalidParameterError(f"manifold must be a ConstraintManifold (from ConstraintSet.tighten), got {type(manifold).__name__}")
         for name, value, allowed in (("level", level, LEVELS), ("mode", mode, MODES), ("qp_fallback", qp_fallback, FALLBACKS),
@@ -126,10 +152,20 @@ class SafetyLayer:
         self.action_scale = _limit(default_scale if action_scale is None else action_scale,
                                    self.action_dim, "action_scale")
         self.K_c, self.K_v = float(K_c), float(K_v)
+        self.strict_actions, self.strict = bool(strict_actions), bool(strict)
+        self._cap_pending = tracking_cap is None and self._tracking is not None  # found at the first reset
+        if self._tracking is not None and tracking_cap is not None:
+            cap = np.broadcast_to(np.asarray(tracking_cap, dtype=float), (m.n_rows,))
+            if np.any(np.isnan(cap)) or np.any(cap < 0):
+                raise InvalidParameterError(f"tracking_cap must be >= 0 (inf for none), got {shown(tracking_cap)}")
+            self._tracking.cap[:] = cap
+        self._warned_infeasible = False
+        self._saved_diagnostics: dict = {}
         self.compiled = False
         self._diagnostics = {"rank_deficient": False, "smallest_pivot": np.inf, "basis_resets": 0,
                              "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0,
-                             "tracking_margin": 0.0, "cascade_restarts": 0}
+                             "tracking_margin": 0.0, "cascade_restarts": 0, "actions_clipped": 0,
+                             "infeasible_steps": 0, "tracking_capped": False}
         self._c = self._compile_step(compiled) if mode == "nullspace" and compiled is not False else None
         if self._c is None:
             # A null-space layer whose C step did not compile runs interpreted (warned once, above).
@@ -144,7 +180,21 @@ class SafetyLayer:
             eq = np.array([not r.has_slack for r in m.rows])
             self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
+        self._offsets_version = m.offsets_version
         self._ready = False
+
+    # ----- copies ------------------------------------------------------------
+    def __getstate__(self) -> dict:
+        """The manifold, the constructor's arguments and the carried state: compiled code, bound buffers and
+        the QP workspace are rebuilt by the copy (the compiled step from the cache, keyed by its sources)."""
+        arguments = dict(self._arguments, compiled=True if self.compiled else False)
+        return {"manifold": self.manifold, "arguments": arguments, "snapshot": self._snapshot(),
+                "offsets_version": self._offsets_version}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["manifold"], **state["arguments"])
+        self._restore(state["snapshot"])
+        self._offsets_version = state["offsets_version"]
 
     # ----- set-up ------------------------------------------------------------
     def step_options(self) -> c_step.StepOptions:
@@ -159,7 +209,9 @@ class SafetyLayer:
             offsets=m.offsets.copy(), tracking=t is not None,
             tracking_min_samples=t.min_samples if t else MIN_SAMPLES,
             tracking_refresh=t.refresh if t else REFRESH,
-            tracking_kappa=kappa, tracking_sigma=sigma)
+            tracking_kappa=kappa, tracking_sigma=sigma,
+            tracking_cap=t.cap.copy() if t is not None else np.full(m.n_rows, np.inf),
+            strict_actions=self.strict_actions, strict=self.strict)
 
     def _compiled(self, build, compiled):
         """``build()`` (a compilation), or None with a warning where it fails and ``compiled`` is ``"auto"``."""
@@ -193,7 +245,8 @@ class SafetyLayer:
         self._psi_prev = c.view("psi_prev")
         self._c_offsets = c.view("offsets")
         if self._tracking is not None:
-            self._tracking.share(c.view("innovation_sums"), c.view("margin"), c.view("innovation_count", ctypes.c_long))
+            self._tracking.share(c.view("innovation_sums"), c.view("margin"), c.view("innovation_count", ctypes.c_long),
+                                 c.view("tracking_cap"))
         self._u = c.outputs["u"]
 
     def _select_functions(self, compiled) -> dict[str, ca.Function]:
@@ -213,18 +266,30 @@ class SafetyLayer:
     def _bind(self) -> None:
         m = self.manifold
         k, nz = self.action_dim, m.nz
-        self._q, self._dq = np.zeros(m.nq), np.zeros(m.nq)
-        self._s = np.zeros(m.n_slack)
-        self._x, self._dx, self._p = np.zeros(m.nx), np.zeros(m.nx), np.zeros(m.np)
-        self._alpha = np.zeros(k)
-        self._N_prev = np.zeros(nz * k)
+        # Everything a step carries to the next lives in one buffer, so that a step that raises restores it
+        # with one copy (``_carry``): state, slack, basis, cascade memory, offsets, prediction, tracking.
+        sizes = {"q": m.nq, "dq": m.nq, "x": m.nx, "dx": m.nx, "p": m.np, "alpha": k, "s": m.n_slack,
+                 "N_prev": nz * k, "psi_prev": m.n_rows, "r": m.n_rows, "offsets": m.n_rows, "predicted": m.n_rows,
+                 "sums": 2 * m.n_rows, "margin": m.n_rows, "cap": m.n_rows}
+        self._carried = np.zeros(sum(sizes.values()))
+        self._saved = np.zeros_like(self._carried)
+        views, start = {}, 0
+        for name, n in sizes.items():
+            views[name] = self._carried[start:start + n]
+            start += n
+        self._q, self._dq, self._x, self._dx, self._p = (views[n] for n in ("q", "dq", "x", "dx", "p"))
+        self._alpha, self._s, self._N_prev, self._psi_prev = (views[n] for n in ("alpha", "s", "N_prev", "psi_prev"))
         self._N_view = self._N_prev.reshape(k, nz).T  # column-major, as CasADi stores it
-        self._psi_prev = np.zeros(m.n_rows)
         # The offsets the Functions see: the manifold's (which re-tightening updates in place), less the
         # tracking margin; with the raw row values predicted for the next sample and measured at it.
-        self._r = m.offsets.copy()
-        self._predicted = np.zeros(m.n_rows)
+        self._r, self._offsets = views["r"], views["offsets"]
+        self._offsets[:] = m.offsets
+        self._r[:] = m.offsets
+        self._predicted = views["predicted"]
         self._has_prediction = False
+        if self._tracking is not None:
+            self._tracking.share(views["sums"], views["margin"], np.zeros(1, dtype=np.int64), views["cap"])
+        self._saved_scalars: tuple = ()
         inputs = {"q": self._q, "s": self._s, "x": self._x, "p": self._p, "r": self._r, "dx": self._dx,
                   "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([self.K_c]),
                   "K_v": np.array([self.K_v]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
@@ -255,7 +320,9 @@ class SafetyLayer:
             self._diagnostics.update(
                 steps=c.steps, basis_resets=c.basis_resets, cascade_restarts=c.cascade_restarts,
                 smallest_pivot=c.smallest_pivot, rank_deficient=bool(c.rank_deficient),
-                predicted_excess=c.predicted_excess, tracking_margin=c.tracking_margin)
+                predicted_excess=c.predicted_excess, tracking_margin=c.tracking_margin,
+                actions_clipped=c.actions_clipped, infeasible_steps=c.infeasible_steps,
+                tracking_capped=bool(c.tracking_capped))
             if self._ready:
                 self._diagnostics["start_violation"] = c.start_violation
         return self._diagnostics
@@ -273,30 +340,46 @@ class SafetyLayer:
         row and its excess, or raises :class:`~roscom_opt.errors.StartOutsideError`
         with ``strict=True``. Otherwise that row gets zero slack and error
         correction brings it back at rate ``K_c``; ``diagnostics["start_violation"]``
-        holds the largest excess.
+        holds the largest excess. A reset that raises leaves the layer as it was.
         """
+        snapshot = self._snapshot()
+        try:
+            self._reset(q0, dq0, x, p, dx, strict)
+        except BaseException:
+            self._restore(snapshot)
+            raise
+
+    def _reset(self, q0, dq0, x, p, dx, strict: bool) -> None:
         m = self.manifold
         if self._c is not None:
             self._ready = False
             self._stage_state(q0, dq0, x, dx, p)
             self._c_offsets[:] = m.offsets
+            self._offsets_version = m.offsets_version
             code = self._c.reset(*self._state_pointers(q0, dq0, x, dx, p))
             if code < 0:
                 self._raise_step_error(code)
             positions = self._c.view("positions")
         else:
             self._copy_state(q0, dq0, x, dx, p)
+            self._offsets[:] = m.offsets
+            self._offsets_version = m.offsets_version
             self._update_offsets()
             self._has_prediction = False
             self._positions.trigger()
             positions = self._positions.out["rows"]
+            if not np.isfinite(positions).all():
+                raise StateError(f"the rows are not finite at the start q={shown(self._q)}{NONFINITE_WHY}")
         outside = {m.rows[i].label: float(positions[i]) for i in m.slack_rows if positions[i] > START_TOLERANCE}
         if outside:
             listed = ", ".join(f"{label} by {excess:.3g}" for label, excess in outside.items())
             message = f"the start is outside the tightened set: {listed}"
             if strict:
                 raise StartOutsideError(message, outside)
-            warnings.warn(message + "; error correction brings it back at rate K_c", StartOutsideWarning, stacklevel=2)
+            warnings.warn(message + "; error correction brings it back at rate K_c", StartOutsideWarning, stacklevel=3)
+        if self._cap_pending:
+            self._set_tracking_cap()
+        self._warned_infeasible = False
         if self._c is not None:
             self._diagnostics.update(qp_fallbacks=0, qp_status=None)
             self._ready = True
@@ -309,23 +392,83 @@ class SafetyLayer:
         # basis whatever the SVD's rotation within the null space, and alpha_i moves joint i where it can.
         self._N_view[...] = procrustes_align(null_space_svd(J_z, self.action_dim), np.eye(m.nz, self.action_dim))
         self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
-                                predicted_excess=0.0, cascade_restarts=0,
+                                predicted_excess=0.0, cascade_restarts=0, actions_clipped=0, infeasible_steps=0,
                                 start_violation=float(max(0.0, positions[m.slack_rows].max(initial=0.0))))
         self._ready = True
 
+    def _set_tracking_cap(self) -> None:
+        """The default tracking cap: half of each row's room at the phase-1 point of this start's x and p
+        (a phase-1 NLP, once): that point keeps every row with every margin at its cap, so the set has a point."""
+        m, t = self.manifold, self._tracking
+        found = phase1(m, self._q, self._x, self._p, random_starts=0)
+        t.cap[m.slack_rows] = TRACKING_CAP_SHARE * np.maximum(found.room[m.slack_rows], 0.0) if not found.empty else 0.0
+        self._cap_pending = False
+
+    def _snapshot(self):
+        """What a failed reset or step restores: the carried state, its flags and the diagnostics."""
+        memory = self._c.memory.copy() if self._c is not None else self._carried.copy()
+        count = self._tracking.samples if self._tracking is not None else 0
+        capped = self._tracking.capped if self._tracking is not None else False
+        return (memory, count, capped, self._ready, self._has_prediction if self._c is None else None,
+                self._warned_infeasible, self._cap_pending, dict(self._diagnostics))
+
+    def _restore(self, snapshot) -> None:
+        memory, count, capped, self._ready, has_prediction, self._warned_infeasible, self._cap_pending, diagnostics \
+            = snapshot
+        if self._c is not None:
+            self._c.memory[...] = memory
+        else:
+            self._carried[:] = memory
+            self._has_prediction = has_prediction
+            if self._tracking is not None:
+                self._tracking.restore(count, capped)
+        self._diagnostics.clear()
+        self._diagnostics.update(diagnostics)
+
     # ----- per step ---------------------------------------------------------
     def command(self, alpha, q, dq=None, x=None, dx=None, p=None) -> np.ndarray:
-        """Joint command for the action ``alpha`` at the current state."""
+        """Joint command for the action ``alpha`` at the current state.
+
+        ``alpha`` outside ``[-1, 1]`` is clipped into it (counted; ``strict_actions=True`` raises
+        :class:`ActionError`). A call that raises leaves the layer exactly as it was.
+        """
         if not self._ready:
             raise StateError("call SafetyLayer.reset(q0) before command()")
         if self._c is not None:
-            return self._compiled_command(alpha, q, dq, x, dx, p)
+            return self._compiled_command(alpha, q, dq, x, dx, p)  # the C step restores itself on an error
+        self._saved[:] = self._carried
+        scalars = (self._has_prediction, self._tracking.samples if self._tracking is not None else 0,
+                   self._tracking.capped if self._tracking is not None else False)
+        self._saved_diagnostics.update(self._diagnostics)
+        try:
+            return self._interpreted_command(alpha, q, dq, x, dx, p)
+        except BaseException:
+            self._carried[:] = self._saved
+            self._has_prediction = scalars[0]
+            if self._tracking is not None:
+                self._tracking.restore(scalars[1], scalars[2])
+            self._diagnostics.update(self._saved_diagnostics)
+            raise
+
+    def _clip_action(self, alpha) -> bool:
+        """The scaled, clipped action into ``_alpha``; True where it was outside ``[-1, 1]``."""
         a = np.asarray(alpha, dtype=float)
         if a.size != self.action_dim:
             raise ActionError(f"action must have {self.action_dim} elements, got shape {a.shape}")
-        np.multiply(a.reshape(self.action_dim), self.action_scale, out=self._alpha)
-        if not np.isfinite(self._alpha).all():
+        a = a.reshape(self.action_dim)
+        if not np.isfinite(a).all():
             raise ActionError(f"action contains NaN or inf: {shown(a)}")
+        np.clip(a, -1.0, 1.0, out=self._alpha)
+        clipped = bool(np.any(self._alpha != a))
+        if clipped and self.strict_actions:
+            raise ActionError(f"action outside [-1, 1] with strict_actions=True: {shown(a)}")
+        self._alpha *= self.action_scale
+        return clipped
+
+    def _interpreted_command(self, alpha, q, dq, x, dx, p) -> np.ndarray:
+        clipped = self._clip_action(alpha)
+        if self.manifold.offsets_version != self._offsets_version:
+            self._new_offsets()
         self._copy_state(q, dq, x, dx, p)
         self._update_offsets()
         self._map.trigger()
@@ -339,16 +482,22 @@ class SafetyLayer:
         if self._cascade and not out["slack_size"][0] <= SLACK_LIMIT:
             self._restart_cascade()
         if not np.isfinite(u).all():
-            raise StateError(f"safety layer produced a non-finite command {shown(u)} at q={shown(self._q)}")
+            raise StateError(f"safety layer produced a non-finite command {shown(u)} at q={shown(self._q)}"
+                             f"{NONFINITE_WHY}")
         pivot = out["smallest_pivot"][0]
         d = self.diagnostics
         d["smallest_pivot"] = pivot
         d["rank_deficient"] = bool(pivot < self.manifold.rank_tol)
-        d["steps"] += 1
-        self._N_prev[:] = out["N"]
+        d["actions_clipped"] += clipped
         command = u[:self.nq].copy()
         if self._discrete:
             d["predicted_excess"] = out["predicted_excess"][0]
+            conflict = d["rank_deficient"] and d["predicted_excess"] > BOX_TOLERANCE
+            d["infeasible_steps"] = d["infeasible_steps"] + 1 if conflict else 0
+            if d["infeasible_steps"] >= INFEASIBLE_STEPS:
+                self._infeasible()
+        d["steps"] += 1
+        self._N_prev[:] = out["N"]
         if self._qp is not None:
             command = self._project(command)
         # The projection moved the command; the rows it reaches move with it, to first order.
@@ -356,6 +505,7 @@ class SafetyLayer:
         if self._tracking is not None:
             if self._has_prediction and self._tracking.accumulate(out["innovation_moments"]):
                 d["tracking_margin"] = float(self._tracking.margin.max(initial=0.0))
+                d["tracking_capped"] = self._tracking.capped
             self._predicted[:] = out["predicted"]
             if moved is not None:
                 self._predicted += (self.dt if self.level == "velocity" else 0.5 * self.dt ** 2) * moved
@@ -370,11 +520,25 @@ class SafetyLayer:
                 self._psi_prev += 0.5 * self.dt * moved
         return command
 
+    def _infeasible(self) -> None:
+        """Rows in conflict have missed their targets for INFEASIBLE_STEPS steps: warn once an episode, or raise."""
+        if self.strict:
+            raise InfeasibleError(self._infeasible_message())
+        if not self._warned_infeasible:
+            self._warned_infeasible = True
+            warnings.warn(self._infeasible_message(), InfeasibleWarning, stacklevel=4)
+
+    def _infeasible_message(self) -> str:
+        return (f"safety layer: the tightened set is empty at q={shown(self._q)}: rows in conflict (rank lost) have "
+                f"missed their sampled targets for {INFEASIBLE_STEPS} steps in a row; "
+                f"ConstraintManifold.check_feasible() names the rows that contradict each other")
+
     def _compiled_command(self, alpha, q, dq, x, dx, p) -> np.ndarray:
         """One call of the compiled step; the action and the state staged in arrays bound once."""
         _stage(alpha, self._alpha, "action")
         self._stage_state(q, dq, x, dx, p)
-        self._c_offsets[:] = self.manifold.offsets  # an online noise estimate re-tightens in place
+        if self.manifold.offsets_version != self._offsets_version:
+            self._new_offsets()
         ptr = self._pointers
         code = self._c.step(ptr["alpha"], *self._state_pointers(q, dq, x, dx, p), ptr["command"])
         if code:
@@ -382,6 +546,8 @@ class SafetyLayer:
                 self._raise_step_error(code)
             if code & c_step.WARN_CASCADE_RESTART:
                 self._warn_cascade_restart()
+            if code & c_step.WARN_INFEASIBLE:
+                self._infeasible()
         return self._command.copy()
 
     def _stage_state(self, q, dq, x, dx, p) -> None:
@@ -409,15 +575,54 @@ class SafetyLayer:
             raise ActionError(f"action contains NaN or inf: {shown(self._alpha)}")
         if code == c_step.ERR_NONFINITE_INPUT:
             raise StateError(f"{argument} contains NaN or inf: {shown(staged.get(argument))}")
+        if code == c_step.ERR_ACTION_RANGE:
+            raise ActionError(f"action outside [-1, 1] with strict_actions=True: {shown(self._alpha)}")
+        if code == c_step.ERR_INFEASIBLE:
+            raise InfeasibleError(self._infeasible_message())
+        if code == c_step.ERR_NONFINITE_OUTPUT and not self._ready:
+            raise StateError(f"the rows are not finite at the start q={shown(self._q)}{NONFINITE_WHY}")
         if code == c_step.ERR_NONFINITE_OUTPUT:
-            raise StateError(f"safety layer produced a non-finite command {shown(self._u)} at q={shown(self._q)}")
+            raise StateError(f"safety layer produced a non-finite command {shown(self._u)} at q={shown(self._q)}"
+                             f"{NONFINITE_WHY}")
+        if code == c_step.ERR_BASIS:
+            raise StateError(f"the SVD of the tangent basis did not converge at q={shown(self._q)}")
         raise StateError(f"the compiled safety step failed with code {code} (roscom_opt/templates/controller.h)")
+
+    def _new_offsets(self) -> None:
+        """The manifold was re-tightened: take its offsets, unless they empty the set at the last state.
+
+        The compiled step's ``NAME_set_offsets`` decides (a local phase 1 from that state); the
+        interpreted path runs its twin. A refusal keeps the old offsets until the next re-tightening
+        and raises :class:`InfeasibleError`, the layer otherwise unchanged.
+        """
+        m = self.manifold
+        self._offsets_version = m.offsets_version
+        if self._c is not None:
+            code = self._c.set_offsets(m.offsets.ctypes.data)
+            if code == c_step.ERR_INFEASIBLE:
+                empty = True
+            elif code < 0:
+                self._raise_step_error(code)
+            else:
+                return
+        else:
+            margin = self._tracking.margin if self._tracking is not None else 0.0
+            empty = local_search(m, self._q, self._x, self._p, m.offsets - margin)
+            if not empty:
+                self._offsets[:] = m.offsets
+                return
+        raise InfeasibleError(
+            f"the re-tightened offsets {shown(m.offsets)} empty the tightened set at q={shown(self._q)} (no point "
+            f"of it found from there): refused, the layer keeps its offsets {shown(self._current_offsets())}")
+
+    def _current_offsets(self) -> np.ndarray:
+        return self._c_offsets if self._c is not None else self._offsets
 
     def _update_offsets(self) -> None:
         if self._tracking is None:
-            self._r[:] = self.manifold.offsets
+            self._r[:] = self._offsets
         else:
-            np.subtract(self.manifold.offsets, self._tracking.margin, out=self._r)
+            np.subtract(self._offsets, self._tracking.margin, out=self._r)
 
     @property
     def tracking(self) -> TrackingMargin | None:

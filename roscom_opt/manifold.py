@@ -21,7 +21,7 @@ import numpy as np
 from . import risk
 from .errors import ConstraintDefinitionError, InvalidParameterError
 from .noise import Gaussian, NoiseModel
-from . import compact
+from . import compact, feasibility
 from .discrete import chord_command, on_rows, row_excess, synchronised_slack
 from .tangent import POLAR_ITERATIONS, DampedPseudoInverse, aligned_basis_sym, box_share_sym
 
@@ -122,6 +122,8 @@ class ConstraintManifold:
             raise ConstraintDefinitionError(
                 f"{self.n_equality} equality rows on {self.nq} joints leave no tangent space to act in")
         self.offsets = np.zeros(self.n_rows)
+        #: Counts the re-tightenings, so that a layer sees new offsets without comparing them every step.
+        self.offsets_version = 0
         self.bounds: dict[str, tuple[float, float]] = {}
         self.retighten()
         self._functions: dict[str, ca.Function] | None = None
@@ -168,6 +170,7 @@ class ConstraintManifold:
 
     def retighten(self) -> None:
         """Recompute ``bounds`` and the row offsets from the current noise models."""
+        self.offsets_version += 1
         measure = self.risk
         for i, row in enumerate(self.rows):
             c = self.constraint_set[row.constraint]
@@ -447,6 +450,16 @@ class ConstraintManifold:
         """Generated C plus a driver calling ``function`` (``main.c``, ``Makefile``) in ``directory``; a controller is ``roscom_opt.controller.write_controller``."""
         from .codegen import write_example
         return write_example(self.functions.values(), directory, function, name)
+
+    def check_feasible(self, q0=None, x=None, p=None, random_starts: int = feasibility.RANDOM_STARTS, seed: int = 0):
+        """Whether the tightened set has a point: a phase-1 NLP from ``q0``, zero and a few random starts.
+
+        Returns a :class:`~roscom_opt.feasibility.Feasibility` (the best point, the set's depth there, the
+        rows ``q0`` misses: a start outside a set that has points). Raises
+        :class:`~roscom_opt.errors.EmptySetError`, naming the rows that stay positive at the best point,
+        where the set has none. ``x`` and ``p`` default to zeros.
+        """
+        return feasibility.check(self, q0, x, p, random_starts=random_starts, seed=seed)
 
     def row_labels(self) -> list[str]:
         return [row.label for row in self.rows]

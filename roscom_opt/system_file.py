@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from .constraints import ConstraintSet
-from .errors import InvalidParameterError, SystemFileError
+from .errors import EmptySetError, InvalidParameterError, SystemFileError
 from .manifold import ConstraintManifold
 
 DEFAULT_DT = 0.01
@@ -116,7 +116,12 @@ def _vector(path: Path, name: str, value, n: int) -> np.ndarray:
 
 
 def _check_start(system: System) -> None:
+    """The set has a point (a phase-1 NLP), and ``q0`` is in it: two faults, named apart."""
     m = system.manifold
+    try:
+        m.check_feasible(system.q0, system.x0, system.p0)
+    except EmptySetError as exc:
+        raise SystemFileError(f"{system.path}: {exc}") from exc
     rows = np.asarray(m.functions["constraint_rows"](system.q0, system.x0, system.p0, m.offsets)).ravel()
     outside = [f"{row.label} by {rows[i]:.3g}" for i, row in enumerate(m.rows) if row.has_slack and rows[i] > 0.0]
     if outside:

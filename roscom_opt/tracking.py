@@ -13,6 +13,13 @@ row's noise ``(mu, sigma)``, the row is tightened for the sum,
 with the row's own ``kappa`` (its risk measure at its eta; a band edge at
 ``(1 + eta) / 2``), so that an ideal plant gets no margin at all and a
 deterministic row (``sigma = 0``) gets ``mu_d + kappa sigma_d``.
+
+The margin is bounded by ``cap`` on each row. A plant that stops following the commands (held,
+stuck, pushed, or a state stream from elsewhere) has innovations as large as its miss, and an
+unbounded margin then tightens the set until it is empty and the map has nothing to aim at. The
+layer's default cap is half of each row's room at the deepest point a phase-1 NLP finds
+(:mod:`roscom_opt.feasibility`): with every row at its cap that point is still in the set. A margin
+held at its cap sets ``capped``.
 """
 from __future__ import annotations
 
@@ -53,6 +60,9 @@ class TrackingMargin:
         #: Each slack row's risk factor and declared noise std (in the order of ``rows``).
         self.kappa, self.sigma = np.array(kappas), np.array(sigmas)
         self.margin = np.zeros(m.n_rows)
+        #: The largest margin of each row (``inf``: unbounded); ``capped``: a row's estimate is above it.
+        self.cap = np.full(m.n_rows, np.inf)
+        self.capped = False
         self._count = np.zeros(1, dtype=np.int64)
         self._sums = np.zeros(2 * m.n_rows)  # [sum of innovations; sum of their squares], every row
 
@@ -60,10 +70,18 @@ class TrackingMargin:
     def samples(self) -> int:
         return int(self._count[0])
 
-    def share(self, sums: np.ndarray, margin: np.ndarray, count: np.ndarray) -> None:
-        """Keep the estimate in memory that compiled code updates (the C step's workspace), from now on."""
+    def share(self, sums: np.ndarray, margin: np.ndarray, count: np.ndarray, cap: np.ndarray | None = None) -> None:
+        """Keep the estimate in memory that other code updates (the C step's workspace), from now on."""
         sums[:], margin[:], count[:] = self._sums, self.margin, self._count
         self._sums, self.margin, self._count = sums, margin, count
+        if cap is not None:
+            cap[:] = self.cap
+            self.cap = cap
+
+    def restore(self, samples: int, capped: bool) -> None:
+        """Put back the count and flag of an earlier state (the sums and margins are restored with the layer's)."""
+        self._count[0] = samples
+        self.capped = capped
 
     def mean(self) -> np.ndarray:
         return self._sums[:self.margin.size][self.rows] / max(self.samples, 1)
@@ -82,8 +100,10 @@ class TrackingMargin:
         n = self.samples
         if n < self.min_samples or n % self.refresh:
             return False
-        self.margin[self.rows] = np.maximum(
-            self.mean() + self.kappa * (np.sqrt(self.sigma ** 2 + self.std() ** 2) - self.sigma), 0.0)
+        estimate = np.maximum(self.mean() + self.kappa * (np.sqrt(self.sigma ** 2 + self.std() ** 2) - self.sigma), 0.0)
+        cap = self.cap[self.rows]
+        self.capped = bool(np.any(estimate > cap))
+        self.margin[self.rows] = np.minimum(estimate, cap)
         return True
 
     def update(self, measured: np.ndarray, predicted: np.ndarray) -> bool:

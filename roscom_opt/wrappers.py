@@ -73,9 +73,7 @@ class SafeActionWrapper(gym.Wrapper):
         m = layer.manifold
         self._q, self._x = np.zeros(m.nq), np.zeros(m.nx)
         self._p_measured, self._p_nominal = np.zeros(m.np), np.zeros(m.np)
-        values = m.functions["constraint_values"]
-        self._measured = BoundFunction(values, {"q": self._q, "x": self._x, "p": self._p_measured})
-        self._nominal = BoundFunction(values, {"q": self._q, "x": self._x, "p": self._p_nominal})
+        self._bind_values()
         self._observed = 0
         self.estimators: dict[str, OnlineGaussian] = {}
         if online:
@@ -87,6 +85,19 @@ class SafeActionWrapper(gym.Wrapper):
                     m.set_noise(c.name, est, retighten=False)
             m.retighten()
         self._names = m.constraint_set.names
+
+    def _bind_values(self) -> None:
+        values = self.layer.manifold.functions["constraint_values"]
+        self._measured = BoundFunction(values, {"q": self._q, "x": self._x, "p": self._p_measured})
+        self._nominal = BoundFunction(values, {"q": self._q, "x": self._x, "p": self._p_nominal})
+
+    def __getstate__(self) -> dict:
+        """Everything but the bound buffers (raw pointers), which a copy binds again to its own arrays."""
+        return {k: v for k, v in self.__dict__.items() if k not in ("_measured", "_nominal")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._bind_values()
 
     def _state(self):
         st = self.task.manifold_state()

@@ -135,3 +135,23 @@ def test_unknown_risk_and_per_constraint_eta():
     assert m.bounds["b"][1] == pytest.approx(-0.1 * 3.090232, abs=1e-6)
     with pytest.raises(InvalidParameterError, match="missing"):
         cs.tighten(eta={"a": 0.9})
+
+
+def test_a_constraint_set_pickles_without_a_casadi_context():
+    """SX symbols do not pickle alone; the set serialises its expressions as one Function and rebuilds them."""
+    import copy
+    import pickle
+
+    from conftest import arm_set
+
+    cs = arm_set()
+    for twin in (pickle.loads(pickle.dumps(cs)), copy.deepcopy(cs)):
+        assert twin.names == cs.names and twin.q.numel() == 3 and twin.x.numel() == 2 and twin.p.numel() == 1
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            args = [rng.standard_normal(n) for n in (3, 2, 1)]
+            for c, d in zip(cs, twin):
+                assert (c.kind, c.tolerance, type(c.noise)) == (d.kind, d.tolerance, type(d.noise))
+                value = ca.Function("f", [cs.q, cs.x, cs.p], [c.expr])(*args)
+                assert float(ca.Function("g", [twin.q, twin.x, twin.p], [d.expr])(*args)) == float(value)
+        np.testing.assert_array_equal(twin.tighten().offsets, cs.tighten().offsets)

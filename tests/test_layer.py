@@ -224,3 +224,40 @@ def test_infeasible_qp_falls_back_or_raises():
     layer.reset(start)
     with pytest.raises(QPSolverError, match="infeasible"):
         layer.command([0.5], start)
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "interpreted"])
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_copies_of_a_layer_mid_episode_command_bit_identically(level, compiled):
+    """pickle, cloudpickle and deepcopy of a layer (its manifold and constraint set with it): the copy rebinds
+    its compiled step from the cache and carries the same slack, basis, cascade memory and tracking estimate."""
+    import copy
+    import pickle
+
+    import cloudpickle
+
+    m = arm_set().tighten(eta=0.99, risk="cvar")
+    layer = ro.SafetyLayer(m, dt=0.01, level=level, velocity_limit=2.0, acceleration_limit=20.0, compiled=compiled)
+    q, dq = ARM_Q0.copy(), np.zeros(3)
+    layer.reset(q, dq, ARM_X0, ARM_P0)
+    rng = np.random.default_rng(0)
+
+    def step(alpha, q, dq, u):
+        return (q + 0.01 * u, dq) if level == "velocity" else (q + 0.01 * dq + 0.5e-4 * u, dq + 0.01 * u)
+
+    for _ in range(80):
+        u = layer.command(rng.uniform(-1, 1, layer.action_dim), q + 1e-4 * rng.standard_normal(3), dq, ARM_X0, None,
+                          ARM_P0)  # a plant that misses: the tracking estimate has something to carry
+        q, dq = step(None, q, dq, u)
+    copies = [pickle.loads(pickle.dumps(layer)), cloudpickle.loads(cloudpickle.dumps(layer)), copy.deepcopy(layer)]
+    for c in copies:
+        assert c.compiled == layer.compiled and c.manifold is not m
+        assert c.manifold.constraint_set.names == m.constraint_set.names
+        np.testing.assert_array_equal(c.tracking.margin, layer.tracking.margin)
+    for _ in range(100):
+        alpha = rng.uniform(-1, 1, layer.action_dim)
+        u = layer.command(alpha, q, dq, ARM_X0, None, ARM_P0)
+        for c in copies:
+            np.testing.assert_array_equal(c.command(alpha, q, dq, ARM_X0, None, ARM_P0), u)
+        q, dq = step(None, q, dq, u)
+    assert copies[0].diagnostics["steps"] == layer.diagnostics["steps"]

@@ -174,3 +174,20 @@ def test_swept_jacobians_equal_the_symbolic_ones(system, monkeypatch):
             for out in a.name_out():
                 np.testing.assert_allclose(np.array(got_b[out]), np.array(got_a[out]), rtol=1e-10, atol=1e-10,
                                            err_msg=f"{name}:{out}")
+
+
+def test_a_manifold_copies_with_its_functions_and_noise():
+    import copy
+    import pickle
+
+    m = arm_set().tighten(eta=0.99, risk="cvar")
+    m.functions
+    for twin in (pickle.loads(pickle.dumps(m)), copy.deepcopy(m)):
+        np.testing.assert_array_equal(twin.offsets, m.offsets)
+        assert twin.bounds == m.bounds and twin.row_labels() == m.row_labels()
+        rows = twin.functions["constraint_rows"](ARM_Q0, ARM_X0, ARM_P0, twin.offsets)
+        np.testing.assert_array_equal(np.asarray(rows), np.asarray(m.functions["constraint_rows"](
+            ARM_Q0, ARM_X0, ARM_P0, m.offsets)))
+        twin.set_noise("wall", ro.Gaussian(0.0, 0.05))  # a copy re-tightens apart from the original
+        wall = m.row_labels().index("wall")
+        assert twin.offsets[wall] != m.offsets[wall]

@@ -106,3 +106,47 @@ def test_exploding_simulator_terminates_the_episode_and_says_why():
     env.reset(seed=1)
     _, _, terminated, _, info = env.step(env.action_space.sample())
     assert not terminated and info["safety"]["fault"] is None
+
+
+def _rollout(env, actions):
+    out = []
+    for a in actions:
+        obs, reward, terminated, truncated, info = env.step(a)
+        out.append(np.concatenate([obs, [reward, terminated, truncated]]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("copy_with", ["pickle", "cloudpickle", "deepcopy"])
+def test_a_wrapped_env_copies_and_steps_as_the_original(copy_with):
+    """A copy mid-episode (layer, manifold, online estimates, task) steps bit-identically to the original."""
+    import copy
+    import pickle
+
+    import cloudpickle
+
+    env = make_safe_env("roscom/CircularMotion-v0", noise="online")
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    _rollout(env, rng.uniform(-1, 1, (40, 1)))
+    twin = {"pickle": lambda e: pickle.loads(pickle.dumps(e)), "cloudpickle": lambda e: cloudpickle.loads(
+        cloudpickle.dumps(e)), "deepcopy": copy.deepcopy}[copy_with](env)
+    actions = rng.uniform(-1, 1, (60, 1))
+    np.testing.assert_array_equal(_rollout(twin, actions), _rollout(env, actions))
+    assert twin.layer.compiled == env.layer.compiled
+
+
+def test_subprocess_workers_started_by_spawn_train_ppo_on_wrapped_envs():
+    """Built wrapped envs (not factories that build them) go to spawned workers by cloudpickle, and PPO trains."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    envs = [make_safe_env("roscom/CircularMotion-v0") for _ in range(2)]
+    vec = SubprocVecEnv([lambda e=e: e for e in envs], start_method="spawn")
+    try:
+        model = PPO("MlpPolicy", vec, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
+        model.learn(64)
+        assert model.num_timesteps == 64
+        obs = vec.reset()
+        assert np.isfinite(obs).all() and obs.shape == (2,) + envs[0].observation_space.shape
+    finally:
+        vec.close()

@@ -29,6 +29,10 @@
 #define SLACK_EXP @SLACK_EXP@  /* 0: h(s) = s^2/2; 1: h(s) = exp(beta s) */
 #define SLACK_BETA @SLACK_BETA@
 #define SVD_SWEEPS 100        /* one-sided Jacobi converges in well under 20 for these sizes */
+#define INFEASIBLE_STEPS 10   /* rank-deficient steps missing their targets in a row: the set is empty here */
+#define PHASE1_ITERATIONS 50  /* set_offsets' local search for a point of the set */
+#define PHASE1_TOLERANCE 1e-9 /* a residual this small is a point of the set */
+#define PHASE1_STALL 5        /* iterations without progress: the rows that miss conflict */
 
 /* Rows that carry a slack variable, in slack order. */
 static const int slack_rows[@NAME@_DIM_(NS)] = {@SLACK_ROWS@};
@@ -36,6 +40,40 @@ static const int slack_rows[@NAME@_DIM_(NS)] = {@SLACK_ROWS@};
 @GLUE@
 
 typedef @NAME@_workspace workspace;
+
+/* What a call carries from step to step. A call that fails restores it (carry(ws, 0)), so that a
+ * refused step leaves the controller exactly as it was and it steps on as if the call never came. */
+#define CARRIED(X) X(q, NQ) X(dq, NQ) X(x, NX) X(dx, NX) X(p, NP) X(alpha, AD) X(s, NS) X(r, NR) \
+  X(N_prev, NZ * AD) X(psi_prev, NR) X(predicted_prev, NR) X(margin, NR) X(innovation_sums, 2 * NR) \
+  X(params.offsets, NR)
+#define CARRY(field, n) \
+  if (save) memcpy(at, ws->field, sizeof(double) * (n)); else memcpy(ws->field, at, sizeof(double) * (n)); \
+  at += (n);
+
+static void carry(workspace* ws, int save) {
+  double* at = ws->saved;
+  CARRIED(CARRY)
+  if (save) {
+    ws->saved_count = ws->innovation_count;
+    ws->saved_flags[0] = ws->has_prediction;
+    ws->saved_flags[1] = ws->ready;
+    ws->saved_diagnostics = ws->diagnostics;
+  } else {
+    int status = ws->diagnostics.status, argument = ws->diagnostics.bad_argument;
+    ws->innovation_count = ws->saved_count;
+    ws->has_prediction = ws->saved_flags[0];
+    ws->ready = ws->saved_flags[1];
+    ws->diagnostics = ws->saved_diagnostics;
+    ws->diagnostics.status = status; /* the failure is still reported */
+    ws->diagnostics.bad_argument = argument;
+  }
+}
+
+/* code, after restoring the carried state where it is an error. */
+static int settled(workspace* ws, int code) {
+  if (code < 0) carry(ws, 0);
+  return code;
+}
 
 static int fail(workspace* ws, int code, int argument) {
   ws->diagnostics.bad_argument = argument;
@@ -214,6 +252,7 @@ static int start_from_state(workspace* ws) {
 /* Consecutive null spaces too far apart for the map's polar iteration: an SVD basis, aligned. */
 static int reinitialise_basis(workspace* ws) {
   if (call_jacobian(ws)) return fail(ws, @NAME@_ERR_EVALUATION, 0);
+  if (!all_finite(ws->J_z, NR * NZ)) return fail(ws, @NAME@_ERR_NONFINITE_OUTPUT, 0); /* a gradient undefined here */
   if (null_space(ws) || procrustes_align(ws)) return @NAME@_ERR_BASIS;
   ws->diagnostics.basis_resets += 1;
   return call_map(ws) ? fail(ws, @NAME@_ERR_EVALUATION, 0) : 0;
@@ -224,7 +263,7 @@ static int reinitialise_basis(workspace* ws) {
 static void accumulate_innovations(workspace* ws) {
   const @NAME@_params* pr = &ws->params;
   long n;
-  int i, j;
+  int i, j, capped = 0;
   double largest = 0.0;
   for (i = 0; i < 2 * NR; ++i) ws->innovation_sums[i] += ws->out[OUT_INNOVATION_MOMENTS + i];
   n = ++ws->innovation_count;
@@ -235,8 +274,12 @@ static void accumulate_innovations(workspace* ws) {
     double var = fmax(ws->innovation_sums[NR + row] - (double)n * (mean * mean), 0.0) / (double)(n - 1);
     double sigma = pr->tracking_sigma[row];
     double std = sqrt(var);
-    ws->margin[row] = fmax(mean + pr->tracking_kappa[row] * (sqrt(sigma * sigma + std * std) - sigma), 0.0);
+    double estimate = fmax(mean + pr->tracking_kappa[row] * (sqrt(sigma * sigma + std * std) - sigma), 0.0);
+    /* Bounded: a plant that stopped following the commands must not tighten the set away. */
+    if (estimate > pr->tracking_cap[row]) capped = 1;
+    ws->margin[row] = fmin(estimate, pr->tracking_cap[row]);
   }
+  ws->diagnostics.tracking_capped = capped;
   for (i = 0; i < NR; ++i) largest = fmax(largest, ws->margin[i]);
   ws->diagnostics.tracking_margin = largest;
 }
@@ -258,6 +301,8 @@ static int check_params(workspace* ws, const @NAME@_params* pr) {
   if (pr->tracking && (!DISCRETE || pr->tracking_min_samples < 2 || pr->tracking_refresh < 1 ||
                        !all_finite(pr->tracking_kappa, NR) || !all_finite(pr->tracking_sigma, NR)))
     return fail(ws, @NAME@_ERR_PARAMETER, @NAME@_PARAM_TRACKING);
+  for (i = 0; i < NR; ++i)
+    if (!(pr->tracking_cap[i] >= 0.0)) return fail(ws, @NAME@_ERR_PARAMETER, @NAME@_PARAM_TRACKING); /* NaN too */
   return 0;
 }
 
@@ -272,20 +317,21 @@ int @NAME@_init_params(workspace* ws, const @NAME@_params* params, const double*
   return @NAME@_reset(ws, q0, dq0, x0, NULL, p0);
 }
 
-int @NAME@_reset(workspace* ws, const double* q, const double* dq, const double* x, const double* dx,
+static int reset(workspace* ws, const double* q, const double* dq, const double* x, const double* dx,
                  const double* p) {
   int i, j, code = @NAME@_OK;
   double worst = 0.0;
-  if (!ws) return @NAME@_ERR_NULL_ARGUMENT;
   if (load_state(ws, q, dq, x, dx, p)) return ws->diagnostics.status;
   update_offsets(ws);
   ws->has_prediction = 0;
   if (call_positions(ws)) return fail(ws, @NAME@_ERR_EVALUATION, 0);
+  if (!all_finite(ws->positions, NR)) return fail(ws, @NAME@_ERR_NONFINITE_OUTPUT, 0); /* outside the model */
   for (j = 0; j < NS; ++j) worst = fmax(worst, ws->positions[slack_rows[j]]);
   if (worst > START_TOLERANCE) code |= @NAME@_WARN_START_OUTSIDE;
   for (i = 0; i < AD; ++i) ws->alpha[i] = 0.0;
   if (start_from_state(ws)) return ws->diagnostics.status;
   if (call_jacobian(ws)) return fail(ws, @NAME@_ERR_EVALUATION, 0);
+  if (!all_finite(ws->J_z, NR * NZ)) return fail(ws, @NAME@_ERR_NONFINITE_OUTPUT, 0);
   if (null_space(ws)) return ws->diagnostics.status;
   /* The basis closest to the first coordinate axes (joints first): whatever the SVD's rotation
    * within the null space, a start gets the same basis, and alpha_i moves joint i where it can. */
@@ -301,26 +347,92 @@ int @NAME@_reset(workspace* ws, const double* q, const double* dq, const double*
   return code;
 }
 
-int @NAME@_set_offsets(workspace* ws, const double* r) {
+int @NAME@_reset(workspace* ws, const double* q, const double* dq, const double* x, const double* dx,
+                 const double* p) {
   if (!ws) return @NAME@_ERR_NULL_ARGUMENT;
+  carry(ws, 1);
+  return settled(ws, reset(ws, q, dq, x, dx, p));
+}
+
+/* The rows' residuals at ws->q under ws->r: equality rows off target, slack rows past their bounds;
+ * the largest into *worst. */
+static int phase1_residuals(workspace* ws, double* worst) {
+  int i, j;
+  if (call_positions(ws)) return fail(ws, @NAME@_ERR_EVALUATION, 0);
+  *worst = 0.0;
+  for (i = 0; i < NR; ++i) ws->rows[i] = ws->positions[i];
+  for (j = 0; j < NS; ++j) ws->rows[slack_rows[j]] = fmax(ws->positions[slack_rows[j]], 0.0);
+  for (i = 0; i < NR; ++i) *worst = fmax(*worst, fabs(ws->rows[i]));
+  return 0;
+}
+
+/* A local phase 1 from the current state: Gauss-Newton steps of q on the rows that miss (ws->rows),
+ * least squares by the Jacobi SVD. Returns 1 where no point of the set under ws->r was found (the
+ * residual stalled above PHASE1_TOLERANCE: the rows that miss conflict there), 0 where one was, or
+ * an error. Moves ws->q: the caller restores it. */
+static int set_is_empty(workspace* ws) {
+  int it, i, j, k, stalled = 0;
+  double worst, best = INFINITY;
+  for (it = 0; it < PHASE1_ITERATIONS; ++it) {
+    if (phase1_residuals(ws, &worst)) return ws->diagnostics.status;
+    if (worst <= PHASE1_TOLERANCE) return 0;
+    stalled = worst > best * (1.0 - 1e-6) ? stalled + 1 : 0;
+    if (stalled >= PHASE1_STALL) return 1;
+    best = fmin(best, worst);
+    if (call_jacobian(ws)) return fail(ws, @NAME@_ERR_EVALUATION, 0);
+    /* a = J_q (NR x NQ) on the rows that miss, zero elsewhere: the others are free to move */
+    for (j = 0; j < NQ; ++j)
+      for (i = 0; i < NR; ++i) ws->svd_a[j * NR + i] = ws->rows[i] != 0.0 ? ws->J_z[j * NR + i] : 0.0;
+    if (jacobi_svd(ws->svd_a, NR, NQ, ws->svd_v, ws->svd_norms)) return fail(ws, @NAME@_ERR_BASIS, 0);
+    /* q -= V S^-2 (U S)^T rows: the least-squares step */
+    for (k = 0; k < NQ; ++k) {
+      double dot = 0.0, sq = ws->svd_norms[k] * ws->svd_norms[k];
+      if (ws->svd_norms[k] <= RANK_TOL) continue;
+      for (i = 0; i < NR; ++i) dot += ws->svd_a[k * NR + i] * ws->rows[i];
+      for (j = 0; j < NQ; ++j) ws->q[j] -= ws->svd_v[k * NQ + j] * dot / sq;
+    }
+  }
+  if (phase1_residuals(ws, &worst)) return ws->diagnostics.status;
+  return worst > PHASE1_TOLERANCE;
+}
+
+static int set_offsets(workspace* ws, const double* r) {
+  int empty;
   if (!r) return fail(ws, @NAME@_ERR_NULL_ARGUMENT, @NAME@_ARG_R);
   if (!all_finite(r, NR)) return fail(ws, @NAME@_ERR_NONFINITE_INPUT, @NAME@_ARG_R);
   memcpy(ws->params.offsets, r, sizeof(double) * NR);
+  if (!ws->ready) return ws->diagnostics.status = @NAME@_OK; /* the start is checked by reset */
+  update_offsets(ws);
+  empty = set_is_empty(ws);
+  if (empty < 0) return empty;
+  if (empty) return fail(ws, @NAME@_ERR_INFEASIBLE, @NAME@_ARG_R);
+  carry(ws, 0); /* the search moved q: back to the measured state, with the new offsets */
+  memcpy(ws->params.offsets, r, sizeof(double) * NR);
+  update_offsets(ws);
   return ws->diagnostics.status = @NAME@_OK;
 }
 
-int @NAME@_step(workspace* ws, const double* alpha, const double* q, const double* dq, const double* x,
-                const double* dx, const double* p, double* u) {
-  int i, code = @NAME@_OK;
-  double* out = ws ? ws->out : NULL;
+int @NAME@_set_offsets(workspace* ws, const double* r) {
   if (!ws) return @NAME@_ERR_NULL_ARGUMENT;
+  carry(ws, 1);
+  return settled(ws, set_offsets(ws, r));
+}
+
+static int step(workspace* ws, const double* alpha, const double* q, const double* dq, const double* x,
+                const double* dx, const double* p, double* u) {
+  int i, code = @NAME@_OK, clipped = 0;
+  double* out = ws->out;
   if (!ws->ready) return fail(ws, @NAME@_ERR_NOT_INITIALISED, @NAME@_ARG_WORKSPACE);
   if (!alpha) return fail(ws, @NAME@_ERR_NULL_ARGUMENT, @NAME@_ARG_ALPHA);
   if (!u) return fail(ws, @NAME@_ERR_NULL_ARGUMENT, @NAME@_ARG_U);
-  for (i = 0; i < AD; ++i)
-    if (!isfinite(alpha[i] * ws->params.action_scale[i])) return fail(ws, @NAME@_ERR_NONFINITE_INPUT, @NAME@_ARG_ALPHA);
+  if (!all_finite(alpha, AD)) return fail(ws, @NAME@_ERR_NONFINITE_INPUT, @NAME@_ARG_ALPHA);
+  for (i = 0; i < AD; ++i) { /* an action outside [-1, 1] is clipped, and counted; refused when strict */
+    double a = fmin(fmax(alpha[i], -1.0), 1.0);
+    if (a != alpha[i]) clipped = 1;
+    ws->alpha[i] = a * ws->params.action_scale[i];
+  }
+  if (clipped && ws->params.strict_actions) return fail(ws, @NAME@_ERR_ACTION_RANGE, @NAME@_ARG_ALPHA);
   if (load_state(ws, q, dq, x, dx, p)) return ws->diagnostics.status;
-  for (i = 0; i < AD; ++i) ws->alpha[i] = alpha[i] * ws->params.action_scale[i];
   update_offsets(ws);
   if (call_map(ws)) return fail(ws, @NAME@_ERR_EVALUATION, 0);
   if (!(out[OUT_BASIS_DEFECT] <= BASIS_TOLERANCE)) {
@@ -343,16 +455,30 @@ int @NAME@_step(workspace* ws, const double* alpha, const double* q, const doubl
   ws->diagnostics.smallest_pivot = out[OUT_SMALLEST_PIVOT];
   ws->diagnostics.rank_deficient = out[OUT_SMALLEST_PIVOT] < RANK_TOL;
   if (ws->diagnostics.rank_deficient) code |= @NAME@_WARN_RANK_DEFICIENT;
-  ws->diagnostics.steps += 1;
-  memcpy(ws->N_prev, out + OUT_N, sizeof(double) * NZ * AD);
+  if (clipped) {
+    ws->diagnostics.actions_clipped += 1;
+    code |= @NAME@_WARN_ACTION_CLIPPED;
+  }
 #if DISCRETE
   ws->diagnostics.predicted_excess = out[OUT_PREDICTED_EXCESS];
   if (out[OUT_PREDICTED_EXCESS] > BOX_TOLERANCE) code |= @NAME@_WARN_BOX_BINDING;
+  /* Rows in conflict that miss their targets step after step: the set is empty here. */
+  ws->diagnostics.infeasible_steps = ws->diagnostics.rank_deficient && out[OUT_PREDICTED_EXCESS] > BOX_TOLERANCE
+                                         ? ws->diagnostics.infeasible_steps + 1 : 0;
+  if (ws->diagnostics.infeasible_steps >= INFEASIBLE_STEPS) {
+    if (ws->params.strict) return fail(ws, @NAME@_ERR_INFEASIBLE, 0);
+    code |= @NAME@_WARN_INFEASIBLE;
+  }
+#endif
+  ws->diagnostics.steps += 1;
+  memcpy(ws->N_prev, out + OUT_N, sizeof(double) * NZ * AD);
+#if DISCRETE
   if (ws->params.tracking) {
     if (ws->has_prediction) accumulate_innovations(ws);
     memcpy(ws->predicted_prev, out + OUT_PREDICTED, sizeof(double) * NR);
     ws->has_prediction = 1;
   }
+  if (ws->diagnostics.tracking_capped) code |= @NAME@_WARN_TRACKING_CAPPED;
   memcpy(ws->s, out + OUT_S_NEXT, sizeof(double) * NS);
 #else
   for (i = 0; i < NS; ++i) ws->s[i] += ws->params.dt * out[OUT_U + NQ + i];
@@ -363,6 +489,13 @@ int @NAME@_step(workspace* ws, const double* alpha, const double* q, const doubl
   memcpy(u, out + OUT_U, sizeof(double) * NQ);
   ws->diagnostics.status = code;
   return code;
+}
+
+int @NAME@_step(workspace* ws, const double* alpha, const double* q, const double* dq, const double* x,
+                const double* dx, const double* p, double* u) {
+  if (!ws) return @NAME@_ERR_NULL_ARGUMENT;
+  carry(ws, 1);
+  return settled(ws, step(ws, alpha, q, dq, x, dx, p, u));
 }
 
 unsigned long @NAME@_workspace_size(void) { return (unsigned long)sizeof(workspace); }
@@ -377,6 +510,7 @@ void* @NAME@_member(workspace* ws, const char* name, long* length) {
       {"margin", offsetof(workspace, margin), NR}, {"innovation_sums", offsetof(workspace, innovation_sums), 2 * NR},
       {"positions", offsetof(workspace, positions), NR}, {"J_z", offsetof(workspace, J_z), NR * NZ},
       {"out", offsetof(workspace, out), @NAME@_N_OUT}, {"offsets", offsetof(workspace, params.offsets), NR},
+      {"tracking_cap", offsetof(workspace, params.tracking_cap), NR},
       {"innovation_count", offsetof(workspace, innovation_count), 1},
   };
   size_t i;

@@ -43,9 +43,11 @@ extern "C" {
 
 /* ---- return codes ----------------------------------------------------------------------
  * 0 is success. A positive code is a set of warning bits: u was written and is safe to apply.
- * A negative code is an error and u was not written. After a NULL, non-finite input or
- * parameter error the workspace is as it was before the call; after any other error, reset it
- * before the next step. */
+ * A negative code is an error and u was not written: @NAME@_step, @NAME@_reset and
+ * @NAME@_set_offsets then leave the workspace's carried state (state, slack, basis, cascade memory,
+ * tracking estimate, offsets, counters) exactly as it was before the call, so that the next step
+ * runs as if the failed call had not been made; only diagnostics.status and bad_argument say what
+ * failed. */
 #define @NAME@_OK 0
 #define @NAME@_WARN_BASIS_RESET 1      /* the tangent basis jumped too far to follow; rebuilt by SVD */
 #define @NAME@_WARN_RANK_DEFICIENT 2   /* the constraint rows conflict: the pseudo-inverse is damped */
@@ -54,6 +56,14 @@ extern "C" {
                                           following the commands); restarted from this state */
 #define @NAME@_WARN_START_OUTSIDE 16   /* init/reset: the start is outside the tightened set (see
                                           diagnostics.start_violation and ws.positions) */
+#define @NAME@_WARN_ACTION_CLIPPED 32  /* alpha was outside [-1, 1] and was clipped into it
+                                          (diagnostics.actions_clipped counts such steps) */
+#define @NAME@_WARN_TRACKING_CAPPED 64 /* the tracking margin reached params.tracking_cap on a row: held
+                                          there, so that it never empties the set; the plant misses
+                                          its commands by more than the layer can budget */
+#define @NAME@_WARN_INFEASIBLE 128     /* rows in conflict (rank lost) have missed their targets for 10
+                                          steps in a row (diagnostics.infeasible_steps): the tightened
+                                          set is empty here */
 #define @NAME@_ERR_NULL_ARGUMENT (-1)  /* a required pointer was NULL (diagnostics.bad_argument) */
 #define @NAME@_ERR_NOT_INITIALISED (-2) /* @NAME@_step before @NAME@_init */
 #define @NAME@_ERR_NONFINITE_INPUT (-3) /* an input holds NaN or inf (diagnostics.bad_argument) */
@@ -62,6 +72,10 @@ extern "C" {
 #define @NAME@_ERR_EVALUATION (-6)     /* a generated Function returned an error */
 #define @NAME@_ERR_PARAMETER (-7)      /* @NAME@_init_params: a parameter is out of range
                                           (diagnostics.bad_argument: its @NAME@_PARAM_* number) */
+#define @NAME@_ERR_ACTION_RANGE (-8)   /* params.strict_actions: alpha is outside [-1, 1] */
+#define @NAME@_ERR_INFEASIBLE (-9)     /* @NAME@_set_offsets: no point of the set under the new offsets
+                                          was found from the current state (refused, old offsets kept);
+                                          @NAME@_step with params.strict: as @NAME@_WARN_INFEASIBLE */
 
 /* diagnostics.bad_argument: which argument a NULL or non-finite error is about. */
 #define @NAME@_ARG_ALPHA 1
@@ -101,6 +115,10 @@ typedef struct {
   long tracking_refresh;                        /* steps between margin updates (>= 1) */
   double tracking_kappa[@NAME@_DIM_(@NAME@_N_ROWS)]; /* each row's risk factor (0 on equality rows) */
   double tracking_sigma[@NAME@_DIM_(@NAME@_N_ROWS)]; /* each row's declared noise std */
+  double tracking_cap[@NAME@_DIM_(@NAME@_N_ROWS)];   /* each row's largest tracking margin (>= 0):
+                                                        half its room at the set's deepest point (check_feasible) */
+  int strict_actions;                           /* 1: alpha outside [-1, 1] is an error, not clipped */
+  int strict;                                   /* 1: an empty set (@NAME@_WARN_INFEASIBLE) is an error */
 } @NAME@_params;
 
 /* In @NAME@_params.c: the options the system file's layer_options fixed when this controller
@@ -119,6 +137,9 @@ typedef struct {
   double predicted_excess;    /* how far the limits kept the last command from its target */
   double tracking_margin;     /* the largest row margin for the plant's tracking error */
   double start_violation;     /* how far the last start was outside the tightened set */
+  long actions_clipped;       /* steps whose alpha was clipped into [-1, 1] */
+  long infeasible_steps;      /* consecutive steps of conflicting rows that missed their targets */
+  int tracking_capped;        /* 1 while a row's tracking margin is held at its cap */
   int rank_deficient;         /* 1 when the last step's rows conflicted */
   int bad_argument;           /* the @NAME@_ARG_* (or @NAME@_PARAM_*) of the last error */
   int status;                 /* the code the last call returned */
@@ -158,6 +179,12 @@ typedef struct {
   double* res[@NAME@_SZ_RES];
   long long iw[@NAME@_DIM_(@NAME@_SZ_IW)];
   double w[@NAME@_DIM_(@NAME@_SZ_W)];
+  /* The carried state at the start of the call in progress, restored where it fails. */
+  double saved[@NAME@_DIM_(2 * @NAME@_NQ + 2 * @NAME@_NX + @NAME@_NP + @NAME@_ACTION_DIM + @NAME@_N_SLACK +
+                           7 * @NAME@_N_ROWS + @NAME@_NZ * @NAME@_ACTION_DIM)];
+  long saved_count;
+  int saved_flags[2];
+  @NAME@_diagnostics saved_diagnostics;
 } @NAME@_workspace;
 
 /* (@NAME@_params.c) Initialise ws with @NAME@_default_params and start at (q0, dq0, x0, p0), with dx = 0:
