@@ -426,7 +426,7 @@ def breakdown(layer, q, p, number=2000):
         "C step (foreign call)": lambda: layer._c.step(ptr["alpha"], *pointers, ptr["command"]),
         "action check + staging": lambda: stage(a, layer._alpha, "action"),
         "state staging": lambda: layer._stage_state(q, dq, None, None, p),
-        "offsets copy": lambda: layer._c_offsets.__setitem__(slice(None), layer.manifold.offsets),
+        "offsets check": lambda: layer.manifold.offsets_version != layer._offsets_version,
         "copy out": lambda: layer._command.copy(),
     }
     return {name: percall(fn, number)["median_us"] for name, fn in parts.items()}

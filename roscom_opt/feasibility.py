@@ -76,7 +76,7 @@ def phase1(manifold, q0=None, x=None, p=None, random_starts: int = RANDOM_STARTS
     lbg = np.concatenate([np.full(len(slack), -np.inf), np.zeros(len(equal))])
     ubg = np.zeros(len(slack) + len(equal))
     lbx = np.concatenate([np.full(m.nq, -np.inf), [-DEPTH_MAX]])
-    best, best_score = None, np.inf
+    best, best_score = starts[0], np.inf  # a start where the rows are not finite never scores
     for start in starts:
         point = start
         if equal:
@@ -96,7 +96,7 @@ def phase1(manifold, q0=None, x=None, p=None, random_starts: int = RANDOM_STARTS
         e0 = np.asarray(values(np.asarray(q0, dtype=float).reshape(m.nq))).ravel()
         outside = {m.rows[i].label: float(e0[i]) for i in slack if e0[i] > TOLERANCE}
     room = np.zeros(m.n_rows)
-    room[slack] = -e_best[slack]
+    room[slack] = np.nan_to_num(-e_best[slack], nan=0.0)
     return Feasibility(best, depth, excess, outside, len(starts), room)
 
 

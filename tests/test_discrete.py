@@ -192,3 +192,70 @@ def test_a_runaway_slack_restarts_the_cascade_instead_of_failing():
     assert layer.diagnostics["cascade_restarts"] == 1
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 20.0)
     assert np.max(np.abs(layer.slack - expected)) < 1.0  # back at the slack a reset gives, one step on
+
+
+def _landing_rollout(level, steps, perturb):
+    """A 3000-step rollout of the 3-link arm; at every landing event (acceleration level: a slack that lands on
+    zero; velocity level: a slack synchronised to the state's room, or one that crosses zero) the step is run
+    again from a state moved by 1e-12, and the largest change of the command is returned, with the count."""
+    m, q, x, dx, p, v_max, a_max = _system("arm3")
+    layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=v_max, acceleration_limit=a_max)
+    rng = np.random.default_rng(2)
+    dq = np.zeros(m.nq)
+    layer.reset(q, dq, x, p, dx)
+    worst, events = 0.0, 0
+    for k in range(steps):
+        alpha = _actions("random" if k % 1000 < 500 else "sinusoid", k, layer.action_dim, rng)
+        s = layer.slack.copy()
+        before = layer._snapshot()
+        u = layer.command(alpha, q, dq, x, dx, p)
+        after = layer._snapshot()
+        s_next = layer.slack
+        if level == "acceleration":
+            event = np.any((np.abs(s_next) <= 1e-12) & (np.abs(s) > 1e-12))  # landed: s + dt (-s / dt)
+        else:
+            event = np.any(layer.outputs["s_sync"] != s) or np.any(s * s_next < 0.0)
+        if event:
+            events += 1
+            direction = rng.standard_normal(m.nq)
+            layer._restore(before)
+            moved = layer.command(alpha, q + perturb * direction, dq + (perturb * direction if level ==
+                                                                         "acceleration" else 0.0), x, dx, p)
+            worst = max(worst, float(np.max(np.abs(moved - u))))
+            layer._restore(after)
+        q, dq = integrate(level, q, dq, u, DT)
+        x = x + DT * dx
+    return worst, events
+
+
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_a_landing_slack_moves_the_command_by_the_order_of_the_state_change(level):
+    """The map is continuous where a slack lands (issue 22): 1e-12 of state moves the command by far less than
+    1e-6 at every such event of a 3000-step rollout."""
+    worst, events = _landing_rollout(level, 3000, 1e-12)
+    assert events >= 20
+    assert worst <= 1e-6
+
+
+@pytest.mark.parametrize("level", [
+    "velocity",
+    pytest.param("acceleration", marks=pytest.mark.xfail(strict=True, reason=(
+        "issue 22 item 9, open: at the acceleration level with the box binding, the closed loop of the arm "
+        "amplifies a 1e-11 difference between the C and the interpreted map step after step while the "
+        "slack rates alternate in sign, so the rollouts part; no jump is involved")))])
+def test_compiled_and_interpreted_rollouts_agree_over_ten_thousand_steps(level):
+    m, q0, x0, dx, p, v_max, a_max = _system("arm3")
+    commands = []
+    for compiled in (True, False):
+        layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=v_max, acceleration_limit=a_max, compiled=compiled)
+        rng = np.random.default_rng(4)
+        q, dq, x = q0.copy(), np.zeros(m.nq), x0.copy()
+        layer.reset(q, dq, x, p, dx)
+        us = np.empty((10_000, m.nq))
+        for k in range(10_000):
+            us[k] = layer.command(_actions("random" if k % 2000 < 1000 else "sinusoid", k, layer.action_dim, rng),
+                                  q, dq, x, dx, p)
+            q, dq = integrate(level, q, dq, us[k], DT)
+            x = x + DT * dx
+        commands.append(us)
+    np.testing.assert_allclose(commands[0], commands[1], rtol=0, atol=1e-6)

@@ -211,12 +211,16 @@ int @NAME@_reset(@NAME@_workspace* ws, const double* q, const double* dq, const 
  *   q, dq: joint positions and velocities (dq may be NULL at the velocity level);
  *   x, dx, p: external state, its velocity, parameters (NULL keeps the previous values);
  *   u: out, @NAME@_NQ values, the command to hold for dt.
- * Returns 0, a set of @NAME@_WARN_* bits, or a negative @NAME@_ERR_* (u untouched). */
+ * alpha outside [-1, 1] is clipped (@NAME@_WARN_ACTION_CLIPPED), or refused with params.strict_actions.
+ * Returns 0, a set of @NAME@_WARN_* bits, or a negative @NAME@_ERR_* (u and the workspace's carried
+ * state untouched). */
 int @NAME@_step(@NAME@_workspace* ws, const double* alpha, const double* q, const double* dq,
                 const double* x, const double* dx, const double* p, double* u);
 
 /* Replace the rows' tightening offsets (@NAME@_N_ROWS finite values), e.g. from a new noise
- * estimate: takes effect at the next step. Returns 0 or a negative @NAME@_ERR_*. */
+ * estimate: takes effect at the next step. Offsets under which a local search from the current
+ * state finds no point of the set (the set is empty there) are refused with @NAME@_ERR_INFEASIBLE
+ * and the old ones kept. Returns 0 or a negative @NAME@_ERR_*. */
 int @NAME@_set_offsets(@NAME@_workspace* ws, const double* r);
 
 /* sizeof(@NAME@_workspace), for bindings that allocate it themselves. */
