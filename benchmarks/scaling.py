@@ -19,6 +19,10 @@ joints; and ``--extra`` systems: 50 joints x 10 rows (a target of issue 12), BEN
   ``os.wait4``'s ``ru_maxrss``, an upper bound that includes this process's own size);
 - ``compiled_map``: the bare compiled map, bound once (``fastcall.BoundFunction``) and triggered on
   the home pose;
+- ``daqp``: the anchor, a persistent DAQP workspace (``qp_anchor.Filters``) solving the QP filter on the
+  rows the compiled map evaluated at the home pose, timed interleaved with it; ``gflops``: twice
+  ``qp_anchor.multiply_adds`` (the cost model of the map's form) over the compiled map's median, beside
+  ``dgemm_gflops``, a single-thread numpy dgemm timed at the start of the run;
 - ``other_form``: for sizes whose ``unrolled_size`` is at most ``--compare-max`` (default 40000, the
   unrolled form's compile stays under about a minute), the other form too, compiled the same way,
   its map timed interleaved with this one's: ``ratio`` is its median over this form's. This is
@@ -44,12 +48,14 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the dgemm beside the map is single-threaded, as the map is
 
 import numpy as np  # noqa: E402
 
 import roscom_opt as ro  # noqa: E402
-from _common import (RESULTS, arm_manifold, chain_manifold, circle_manifold, interleaved, parser, stats,  # noqa: E402
+from _common import (RESULTS, interleaved, parser, stats,  # noqa: E402
                      write_json)
+from qp_anchor import Filters, build as system, dgemm_gflops, multiply_adds  # noqa: E402
 from roscom_opt import codegen  # noqa: E402
 from roscom_opt.fastcall import BoundFunction  # noqa: E402
 from roscom_opt.manifold import MAP_FORMS, unrolled_size  # noqa: E402
@@ -58,7 +64,7 @@ from roscom_opt.tangent import null_space_svd  # noqa: E402
 JOINTS = (2, 3, 5, 7, 10, 15, 20, 30, 40, 50)
 ROWS = (1, 2, 5, 10, 20, 35, 50, 70, 100)
 FIXED_ROWS, FIXED_JOINTS = 4, 7
-EXTRA = "50x10,arm7,circle"
+EXTRA = "50x10,50x100,arm7,circle"
 # What SafetyLayer._select_functions compiles for a velocity-level layer with the discrete map.
 LAYER_FUNCTIONS = ("discrete_velocity_map", "manifold_jacobian", "constraint_rows")
 DT, V_MAX = 0.01, 1.5
@@ -124,16 +130,6 @@ def map_inputs(m, q0, fn, seed=0):
             for i in range(fn.n_in())}
 
 
-def system(name: str):
-    """``JOINTSxROWS`` (a chain), or ``arm7`` / ``circle`` (BENCHMARKS.md's 7-joint arm, the paper's circle)."""
-    if name == "arm7":
-        return arm_manifold()
-    if name == "circle":
-        return circle_manifold()
-    n, rows = (int(v) for v in name.split("x"))
-    return chain_manifold(n, rows)
-
-
 def rebuilt(m, form):
     return ro.ConstraintManifold(m.constraint_set, m.eta, m.risk, slack=m.slack.kind, slack_beta=m.slack.beta,
                                  rank_tol=m.rank_tol, map_form=form)
@@ -169,8 +165,18 @@ def one_size(name, args):
         for b in bound.values():
             for _ in range(50):
                 b.trigger()
-        times = interleaved({k: b.trigger for k, b in bound.items()}, args.map_calls)
+        # The anchor: a persistent DAQP on the rows this map evaluated, at the same state (qp_anchor.py).
+        out = bound["this"].out
+        filters = Filters(m.nq, np.array([not r.has_slack for r in m.rows]))
+        qp = filters.data(out["J_q"].reshape(m.nq, m.n_rows).T.copy(), out["g_rows"].copy(),
+                          np.random.default_rng(0).uniform(-V_MAX, V_MAX, m.nq))
+        calls = {k: b.trigger for k, b in bound.items()}
+        calls["daqp"] = lambda: filters.solve_daqp(*qp)
+        times = interleaved(calls, args.map_calls)
         entry["compiled_map"] = stats(times["this"])
+        entry["daqp"] = stats(times["daqp"])
+        entry["multiply_adds"] = multiply_adds(m)
+        entry["gflops"] = 2 * entry["multiply_adds"] / (entry["compiled_map"]["median_us"] * 1e3)
         entry["compiled_ns_per_instruction"] = entry["compiled_map"]["median_us"] * 1e3 / instr
         if "other" in times:
             entry["other_form"]["compiled_map"] = stats(times["other"])
@@ -190,7 +196,7 @@ def plot(results, path: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.ticker import NullFormatter, ScalarFormatter
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.3))
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.3))
     for ax, family, xkey, xlabel in ((axes[0], "joints", "joints", f"joints ({FIXED_ROWS} rows)"),
                                      (axes[1], "rows", "rows", f"constraint rows ({FIXED_JOINTS} joints)")):
         es = results[family]
@@ -198,6 +204,7 @@ def plot(results, path: Path):
         ax.loglog(x, [e["interpreted_command"]["median_us"] for e in es], "o-", label="command, interpreted")
         ax.loglog(x, [e["interpreted_map"]["median_us"] for e in es], "s--", label="map only, interpreted")
         ax.loglog(x, [e["compiled_map"]["median_us"] for e in es], "s-", label="map only, compiled C")
+        ax.loglog(x, [e["daqp"]["median_us"] for e in es], "k^-", label="persistent DAQP, same rows")
         xo = [e[xkey] for e in es if "other_form" in e]
         if xo:
             ax.loglog(xo, [e["other_form"]["compiled_map"]["median_us"] for e in es if "other_form" in e], "x:",
@@ -220,6 +227,15 @@ def plot(results, path: Path):
     ax.axhline(30, color="grey", lw=0.5)
     ax.set_xlabel("joints (4 rows) or rows (7 joints)")
     ax.set_title("cold compile of the layer's Functions (gcc -O2)")
+    ax.legend(fontsize=7)
+    ax = axes[3]
+    for family, marker in (("joints", "o"), ("rows", "s")):
+        es = results[family]
+        ax.semilogy([e[family] for e in es], [e["gflops"] for e in es], marker + "-", label=f"compiled map vs {family}")
+    ax.axhline(results["dgemm_gflops"], color="grey", lw=0.8, label="single-thread dgemm 256, same run")
+    ax.set_xlabel("joints (4 rows) or rows (7 joints)")
+    ax.set_ylabel("GFlop/s (2 x the cost model's multiply-adds)")
+    ax.set_title("arithmetic rate of the compiled map")
     ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -245,12 +261,13 @@ def main(argv=None):
         args.compare_max = min(args.compare_max, 2000)
     results = {"fixed_rows": FIXED_ROWS, "fixed_joints": FIXED_JOINTS, "form": args.form,
                "layer_functions": list(LAYER_FUNCTIONS), "compare_max": args.compare_max, "joints": [], "rows": [],
-               "extra": []}
+               "extra": [], "dgemm_gflops": dgemm_gflops()}
+    print(f"single-thread dgemm 256: {results['dgemm_gflops']:.1f} GFlop/s")
     for family, sizes in (("joints", args.joints), ("rows", args.rows), ("extra", args.extra)):
         print(f"--- vs {family} ---")
         print(f"{'n':>4} {'rows':>4} {'form':>8} {'instr':>8} {'la size':>9} {'interp cmd us':>13} "
               f"{'interp map us':>13} {'C map us':>9} {'gen s':>6} {'gcc s':>6} {'gcc MB':>7} {'C kB':>6} "
-              f"{'other: gcc s':>12} {'MB':>6} {'map/this':>8}")
+              f"{'other: gcc s':>12} {'MB':>6} {'map/this':>8} {'DAQP us':>8} {'GFlop/s':>7}")
         for size in [v for v in sizes.split(",") if v]:
             name = (f"{size}x{FIXED_ROWS}" if family == "joints" else f"{FIXED_JOINTS}x{size}" if family == "rows"
                     else size)
@@ -263,7 +280,8 @@ def main(argv=None):
             print(f"{n:4d} {rows:4d} {e['form']:>8} {e['instructions']:8d} {e['unrolled_size']:9d} "
                   f"{e['interpreted_command']['median_us']:13.1f} {e['interpreted_map']['median_us']:13.1f} "
                   f"{e['compiled_map']['median_us']:9.2f} {c['generate_s']:6.2f} {c['gcc_s']:6.1f} "
-                  f"{c['gcc_peak_mb']:7.0f} {c['c_bytes'] / 1e3:6.0f} {other}", flush=True)
+                  f"{c['gcc_peak_mb']:7.0f} {c['c_bytes'] / 1e3:6.0f} {other} {e['daqp']['median_us']:8.2f} "
+                  f"{e['gflops']:7.2f}", flush=True)
     fits = {}
     for family in ("joints", "rows"):
         es = results[family]

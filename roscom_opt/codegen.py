@@ -16,6 +16,7 @@ from typing import Iterable, Sequence
 
 import casadi as ca
 
+from . import kernels
 from .errors import CodegenError, CompilerNotFoundError, UnsafePathError
 
 CFLAGS = ("-O2", "-fPIC", "-shared")
@@ -64,6 +65,7 @@ def generate(functions: Iterable[ca.Function], directory, name: str = "roscom_ma
         gen.generate(str(directory.resolve()) + os.sep)
     except RuntimeError as exc:
         raise CodegenError(f"casadi could not generate C for {name!r} in {str(directory)!r}: {exc}") from exc
+    source.write_text(kernels.substitute(source.read_text()))
     return source
 
 

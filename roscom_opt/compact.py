@@ -23,6 +23,7 @@ from functools import lru_cache
 
 import casadi as ca
 
+from . import kernels
 from .tangent import _PIVOT_FLOOR, POLAR_ITERATIONS, box_share_sym, cholesky_solve_sym, cholesky_sym
 
 
@@ -223,35 +224,129 @@ def _project(key: tuple, k: int) -> ca.Function:
     return ca.Function(f"project_{m}_{k}", [J, L, N_prev], [N_prev - ca.mtimes(J.T, X)], ["J", "L", "N_prev"], ["X"])
 
 
+# Rows per joint above which the pseudo-inverse takes the low-rank form (``lowrank``).
+LOWRANK_ROWS_PER_JOINT = 3
+
+
+def lowrank(m: int, n: int) -> bool:
+    """Whether ``J J^T = U U^T + diag(d)`` (``m`` rows, ``U`` with ``n`` columns) is factored in its
+    low-rank form (``m n^2`` multiply-adds, hand-written C) rather than as a dense ``m x m`` matrix
+    (``m^2 nz / 2 + m^3 / 6``): with more than ``LOWRANK_ROWS_PER_JOINT`` rows per joint, or with more rows
+    than joints where the dense factor would not be one unrolled kernel (its MX loops are the slow part)."""
+    dense = (m * n + m) * m + m ** 3 // 6
+    return m > LOWRANK_ROWS_PER_JOINT * n or (m > n and dense > KERNEL_UNROLLED_MAX)
+
+
+@lru_cache(maxsize=None)
+def _lowrank_factor(m: int, n: int) -> ca.Function:
+    """(U^T, d, damping) -> (F, smallest pivot): the Cholesky factor of ``U U^T + diag(d) + damping I``.
+
+    Row by row, as the dense factor runs: with ``M_0 = I``, ``v = M_j u_j``, the pivot is
+    ``p_j = sqrt(d_j + damping + u_j . v)`` and ``L[i, j] = u_i . w_j`` for ``i > j``, with
+    ``w_j = v / p_j`` and ``M_{j+1} = M_j - w_j w_j^T`` (``M_j`` is ``I`` less the part of the row
+    space that the rows before ``j`` took). The pivots are the dense factor's, the floor drops a
+    column as it does there. ``F`` holds ``[w_j; p_j]`` in column ``j``. C: ``rk_lowrank_factor``.
+    """
+    UT, d, damping = ca.SX.sym("UT", n, m), ca.SX.sym("d", m), ca.SX.sym("damping")
+    M, columns, smallest = ca.SX.eye(n), [], None
+    for j in range(m):
+        u = UT[:, j]
+        v = ca.mtimes(M, u)
+        pivot2 = d[j] + damping + ca.dot(u, v)
+        p = ca.sqrt(ca.fmax(pivot2, _PIVOT_FLOOR))
+        w = ca.if_else(pivot2 > _PIVOT_FLOOR, v / p, ca.SX.zeros(n))
+        M = M - ca.mtimes(w, w.T)
+        columns.append(ca.vertcat(w, p))
+        smallest = p if j == 0 else ca.fmin(smallest, p)
+    return kernels.function("lowrank_factor", (m, n), [UT, d, damping], [ca.horzcat(*columns), smallest],
+                            ["UT", "d", "damping"], ["F", "smallest_pivot"])
+
+
+@lru_cache(maxsize=None)
+def _lowrank_solve(m: int, n: int, k: int, project: bool) -> ca.Function:
+    """(U^T, F, B) -> (X, U^T X) with ``(U U^T + diag(d) + damping I) X = B``, F from :func:`_lowrank_factor`.
+
+    Forward substitution ``y_j = (b_j - u_j . t) / p_j``, ``t += w_j y_j``; back substitution
+    ``x_j = (y_j - w_j . r) / p_j``, ``r += u_j x_j``, whose last ``r`` is ``U^T X``: ``4 m n k``
+    multiply-adds. ``project``: the inputs are ``(U^T, F, N_q, E N_s)`` and ``B = U N_q + E N_s``
+    (the projection's ``J N_prev``). C: ``rk_lowrank_solve``.
+    """
+    UT, F = ca.SX.sym("UT", n, m), ca.SX.sym("F", n + 1, m)
+    if project:
+        Nq, EN = ca.SX.sym("N_q", n, k), ca.SX.sym("EN", m, k)
+        inputs, names = [UT, F, Nq, EN], ["UT", "F", "N_q", "EN"]
+        B = EN + ca.mtimes(UT.T, Nq)
+    else:
+        B = ca.SX.sym("B", m, k)
+        inputs, names = [UT, F, B], ["UT", "F", "B"]
+    t, ys = ca.SX.zeros(n, k), []
+    for j in range(m):
+        y = (B[j, :] - ca.mtimes(UT[:, j].T, t)) / F[n, j]
+        t = t + ca.mtimes(F[:n, j], y)
+        ys.append(y)
+    r, xs = ca.SX.zeros(n, k), [None] * m
+    for j in reversed(range(m)):
+        xs[j] = (ys[j] - ca.mtimes(F[:n, j].T, r)) / F[n, j]
+        r = r + ca.mtimes(UT[:, j], xs[j])
+    return kernels.function("lowrank_project" if project else "lowrank_solve", (m, n, k), inputs,
+                            [ca.vertcat(*xs), r], names, ["X", "UtX"])
+
+
 class CompactPseudoInverse:
     """:class:`~roscom_opt.tangent.DampedPseudoInverse`, the same rule, as calls of Functions emitted once.
+
+    ``J = [J_q, E]`` with ``E`` the slack columns, one entry per row and column at most, so
+    ``J J^T = J_q J_q^T + diag(d)``: with many rows per joint (``lowrank``) it is factored in that
+    form (``m n^2``), its solves ``O(m n k)``, as kernels that compile to hand-written C
+    (:mod:`roscom_opt.kernels`); otherwise as a dense ``m x m`` matrix.
 
     ``J J^T + 0 I`` is ``J J^T`` to the bit, so at full rank (no damping) the damped factor *is*
     the undamped one: it is computed only where the damping is on (a short-circuit ``if_else``),
     with the same numbers as computing it always.
     """
 
-    def __init__(self, J: ca.MX, rank_tol: float, damping: ca.MX | None = None):
-        self.J = J
-        self._key = _key(J.sparsity())
-        factor = _gram_factor(self._key)
-        if damping is None:
-            undamped, self.smallest_pivot = factor(J, 0.0)
-            damping = ca.fmax(0.0, rank_tol ** 2 - self.smallest_pivot ** 2)
-            self._L = ca.if_else(damping > 0, factor(J, damping)[0], undamped, True)
+    def __init__(self, J: ca.MX, rank_tol: float, damping: ca.MX | None = None, nq: int | None = None):
+        self.J, self._nq = J, nq
+        m = J.size1()
+        self._lowrank = nq is not None and lowrank(m, nq)
+        if self._lowrank:
+            self._UT = ca.densify(J[:, :nq]).T
+            self._E = J[:, nq:]
+            columns = self._E.sparsity().get_col()
+            if len(set(columns)) != len(columns) or len(set(self._E.sparsity().row())) != len(columns):
+                raise ValueError("the slack columns of J must hold one entry per row and column")
+            d = ca.densify(ca.sum2(self._E * self._E))
+            factor = lambda damp: _lowrank_factor(m, nq)(self._UT, d, damp)  # noqa: E731
         else:
-            self._L = factor(J, damping)[0]
+            self._key = _key(J.sparsity())
+            factor = lambda damp: _gram_factor(self._key)(J, damp)  # noqa: E731
+        if damping is None:
+            undamped, self.smallest_pivot = factor(0.0)
+            damping = ca.fmax(0.0, rank_tol ** 2 - self.smallest_pivot ** 2)
+            self._L = ca.if_else(damping > 0, factor(damping)[0], undamped, True)
+        else:
+            self._L = factor(damping)[0]
         self.damping = damping
 
     def at(self, J: ca.MX) -> "CompactPseudoInverse":
-        return CompactPseudoInverse(J, 0.0, self.damping)
+        return CompactPseudoInverse(J, 0.0, self.damping, self._nq)
 
     def apply(self, B: ca.MX) -> ca.MX:
-        return _apply(self._key, B.size2())(self.J, self._L, ca.densify(B))
+        if not self._lowrank:
+            return _apply(self._key, B.size2())(self.J, self._L, ca.densify(B))
+        m, n = self.J.size1(), self._nq
+        X, UtX = _lowrank_solve(m, n, B.size2(), False)(self._UT, self._L, ca.densify(B))
+        return ca.vertcat(UtX, ca.mtimes(self._E.T, X))
 
     def project(self, N_prev: ca.MX) -> ca.MX:
         """``N_prev - J^+ J N_prev``."""
-        return _project(self._key, N_prev.size2())(self.J, self._L, N_prev)
+        if not self._lowrank:
+            return _project(self._key, N_prev.size2())(self.J, self._L, N_prev)
+        m, n = self.J.size1(), self._nq
+        N_s = N_prev[n:, :]
+        X, UtX = _lowrank_solve(m, n, N_prev.size2(), True)(self._UT, self._L, N_prev[:n, :],
+                                                               ca.densify(ca.mtimes(self._E, N_s)))
+        return N_prev - ca.vertcat(UtX, ca.mtimes(self._E.T, X))
 
 
 def _lower_product(A, B):
@@ -273,29 +368,29 @@ def _polar(nz: int, k: int) -> ca.Function:
     ``M_i = 1.5 I - 0.5 X_i^T X_i`` is a polynomial in ``G_0 = X_0^T X_0``, so the iteration runs on
     ``G_{i+1} = M_i G_i M_i`` and ``P_{i+1} = P_i M_i``, and ``X_0`` is multiplied once at the end:
     the same iterates as ``X <- 1.5 X - 0.5 X X^T X`` up to round-off, in O(nz k^2 + k^3) instead of
-    O(iterations nz k^2). Larger, MX products (loops), iterating on ``X`` as the unrolled form does.
+    O(iterations nz k^2). Larger, the same iteration in MX products: a kernel (``rk_polar`` in C).
     The defect is measured on the result, ``max |N^T N - I|``, not taken from the recursion.
     """
     eye = ca.DM.eye(k)
     small = 2 * nz * k * k + POLAR_ITERATIONS * 2 * k ** 3 <= POLAR_UNROLLED_MAX
-    X0 = (ca.SX if small else ca.MX).sym("X", nz, k)
+    T = ca.SX if small else ca.MX
+    X0 = T.sym("X", nz, k)
     if small:
         G = _lower_product(X0.T, X0)
-        P = None
-        for i in range(POLAR_ITERATIONS):
-            M = 1.5 * eye - 0.5 * G
-            P = M if P is None else P @ M
-            if i + 1 < POLAR_ITERATIONS:
-                G = _lower_product(M, G @ M)
-        N = X0 @ P if POLAR_ITERATIONS else X0
-        gram = _lower_product(N.T, N)
     else:
-        N = X0
-        for _ in range(POLAR_ITERATIONS):
-            N = 1.5 * N - 0.5 * ca.mtimes(N, ca.mtimes(N.T, N))
-        gram = ca.mtimes(N.T, N)
+        G = ca.mtimes(X0.T, X0)
+    P = None
+    for i in range(POLAR_ITERATIONS):
+        M = 1.5 * eye - 0.5 * G
+        P = M if P is None else ca.mtimes(P, M)
+        if i + 1 < POLAR_ITERATIONS:
+            G = _lower_product(M, G @ M) if small else ca.mtimes(M, ca.mtimes(G, M))
+    N = ca.mtimes(X0, P) if POLAR_ITERATIONS else X0
+    gram = _lower_product(N.T, N) if small else ca.mtimes(N.T, N)
     defect = ca.mmax(ca.fabs(gram - eye)) if k else 0.0
-    return ca.Function(f"polar_{nz}_{k}", [X0], [N, defect], ["X"], ["N", "defect"])
+    if small:
+        return ca.Function(f"polar_{nz}_{k}", [X0], [N, defect], ["X"], ["N", "defect"])
+    return kernels.function("polar", (nz, k, POLAR_ITERATIONS), [X0], [N, defect], ["X"], ["N", "defect"])
 
 
 def aligned_basis(pinv: CompactPseudoInverse, N_prev: ca.MX) -> tuple[ca.MX, ca.MX]:

@@ -13,6 +13,7 @@ Rows of ``c(q, s, x, p; r)``:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Mapping
 
 import casadi as ca
@@ -27,7 +28,7 @@ from .tangent import POLAR_ITERATIONS, DampedPseudoInverse, aligned_basis_sym, b
 
 RISKS = ("var", "cvar", "cantelli", "exact", "none")
 MAP_FORMS = ("auto", "unrolled", "compact")
-AUTO_UNROLLED_MAX = 16000
+AUTO_UNROLLED_MAX = 8000
 JACOBIAN_UNROLLED_MAX = 10000
 
 
@@ -268,7 +269,8 @@ class ConstraintManifold:
         if T is ca.SX:
             Pinv, basis, box = DampedPseudoInverse, aligned_basis_sym, box_share_sym
         else:
-            Pinv, basis, box = compact.CompactPseudoInverse, compact.aligned_basis, compact.box_share
+            Pinv = partial(compact.CompactPseudoInverse, nq=self.nq)
+            basis, box = compact.aligned_basis, compact.box_share
         nq, n_rows, n_slack = self.nq, self.n_rows, self.n_slack
         q, s, x, p, r = (T.sym(n, k) for n, k in (("q", nq), ("s", n_slack), ("x", self.nx), ("p", self.np),
                                                    ("r", n_rows)))

@@ -189,6 +189,18 @@ def test_scaling(tmp_path):
     assert (tmp_path / "scaling.png").stat().st_size > 0
 
 
+@pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
+def test_qp_anchor(tmp_path):
+    res, out = _run("qp_anchor", tmp_path, timeout=900)
+    for name in ("7x35", "circle"):
+        entry = res[name]
+        for key in ("command", "step", "daqp"):
+            _finite_stats(entry[key])
+        assert entry["multiply_adds"] > 0 and entry["gflops"] > 0 and entry["ratio_daqp"] > 0
+    assert res["7x35"]["lowrank"] and res["circle"]["form"] == "unrolled"
+    assert res["dgemm_gflops_before"] > 0 and "cmd/DAQP" in out
+
+
 def test_map_profile(tmp_path):
     res, _ = _run("map_profile", tmp_path)
     arm = res["arm7"]["instructions"]

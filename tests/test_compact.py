@@ -70,3 +70,64 @@ def test_loop_form_steps_equal_unrolled_steps(monkeypatch):
     assert p1 == pytest.approx(p2, rel=1e-13)
     np.testing.assert_allclose(X1, np.linalg.solve(A, B), rtol=1e-9)
     np.testing.assert_allclose(X2, X1, rtol=1e-12)
+
+
+def _lowrank_pair(m, n, slack_rows, k, rank_tol=1e-4):
+    """The pseudo-inverse of ``J = [U, E]`` (E: one slack entry on each listed row) unrolled and low-rank."""
+    out = []
+    for T, Pinv in ((ca.SX, DampedPseudoInverse), (ca.MX, lambda J, tol: compact.CompactPseudoInverse(J, tol, nq=n))):
+        U, e = T.sym("U", m, n), T.sym("e", len(slack_rows))
+        E = T(m, len(slack_rows))
+        for j, row in enumerate(slack_rows):
+            E[row, j] = e[j]
+        J = ca.horzcat(U, E)
+        nz = n + len(slack_rows)
+        N_prev, b = T.sym("N", nz, k), T.sym("b", m)
+        pinv = Pinv(J, rank_tol)
+        at = pinv.at(J + ca.horzcat(0.01 * T.ones(m, n), T(m, len(slack_rows))))
+        N, defect = (aligned_basis_sym if T is ca.SX else compact.aligned_basis)(pinv, N_prev)
+        out.append(ca.Function("f", [U, e, N_prev, b],
+                               [pinv.apply(b), pinv.smallest_pivot, pinv.damping, at.apply(b), N, defect]))
+    return out
+
+
+@pytest.mark.parametrize("m, n, zero", [(25, 3, 0), (25, 3, 1), (40, 7, 4)])
+def test_lowrank_form_agrees_with_unrolled(m, n, zero):
+    """``J J^T = U U^T + diag(e^2)`` factored row by row in ``m n^2``: the dense factor's pivots and solves.
+
+    Two rows carry no slack (equality rows) and ``zero`` slacks are exactly zero (rows on their bound): at most
+    ``n`` such rows, so ``J`` keeps its rank.
+    """
+    assert compact.lowrank(m, n)
+    slack_rows = list(range(2, m))
+    unrolled, lowrank = _lowrank_pair(m, n, slack_rows, n - 2)
+    rng = np.random.default_rng(m + zero)
+    for _ in range(3):
+        U = rng.normal(size=(m, n))
+        e = rng.uniform(0.2, 1.0, len(slack_rows))
+        e[:zero] = 0.0
+        J = np.hstack([U, np.zeros((m, len(slack_rows)))])
+        J[slack_rows, n + np.arange(len(slack_rows))] = e
+        args = [U, e, null_space_svd(J + 1e-3 * rng.normal(size=J.shape), J.shape[1] - m), rng.normal(size=m)]
+        for a, b in zip(unrolled(*args), lowrank(*args)):
+            np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-9, atol=1e-10)
+
+
+def test_lowrank_form_agrees_where_rank_is_lost():
+    """More rows on their bounds than joints: the factor drops columns at the floor and the damping switches on."""
+    m, n = 20, 3
+    slack_rows = list(range(m))
+    unrolled, lowrank = _lowrank_pair(m, n, slack_rows, n)
+    rng = np.random.default_rng(5)
+    U = rng.normal(size=(m, n))
+    e = rng.uniform(0.2, 1.0, m)
+    e[:5] = 0.0  # five rows in three joints with no slack: J J^T loses rank
+    J = np.hstack([U, np.diag(e)])
+    args = [U, e, null_space_svd(J, n), rng.normal(size=m)]
+    a, b = [np.array(v) for v in unrolled(*args)], [np.array(v) for v in lowrank(*args)]
+    assert a[2].item() > 0 and b[2].item() > 0  # damped
+    np.testing.assert_allclose(b[2], a[2], rtol=1e-12)  # the same damping: rank_tol^2 less a round-off pivot
+    # The damped directions of J J^T have eigenvalues near rank_tol^2 = 1e-8: the two factorisations'
+    # round-off, 1e-16 of J J^T there, comes out 1e8 larger in the solves.
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(y, x, rtol=1e-5, atol=1e-7)

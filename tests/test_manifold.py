@@ -1,6 +1,7 @@
 """The tightened manifold: rows, margins, and exact Jacobians checked against finite differences."""
 import shutil
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -104,13 +105,30 @@ MAPS = ("velocity_map", "discrete_velocity_map", "acceleration_map", "discrete_a
         "discrete_acceleration_start")
 
 
+def many_rows_set():
+    """The 3-link arm with joint limits and tip bounds besides: 15 rows on 3 joints, so the compact form
+    factors ``J J^T`` in its low-rank form (``compact.lowrank``), with equality-band, x and p rows among them."""
+    cs = arm_set()
+    q = cs.q
+    angles = ca.cumsum(q)
+    tip = ca.vertcat(ca.sum1(0.5 * ca.cos(angles)), ca.sum1(0.5 * ca.sin(angles)))
+    for i in range(3):
+        cs.add_inequality(f"upper{i}", q[i] - 2.5 - 0.1 * i)
+        cs.add_inequality(f"lower{i}", -q[i] - 2.5)
+    for axis in range(2):
+        cs.add_inequality(f"tip_high{axis}", tip[axis] - 1.4, noise=ro.Gaussian(0.0, 0.01))
+        cs.add_inequality(f"tip_low{axis}", -tip[axis] - 1.4)
+    return cs
+
+
 def _systems():
     from conftest import seven_joint_arm
     arm7, q7 = seven_joint_arm()
-    return {"arm3": (arm_set(), ARM_Q0, ARM_X0, ARM_P0), "arm7": (arm7.constraint_set, q7, np.zeros(0), np.zeros(1))}
+    return {"arm3": (arm_set(), ARM_Q0, ARM_X0, ARM_P0), "arm7": (arm7.constraint_set, q7, np.zeros(0), np.zeros(1)),
+            "many3": (many_rows_set(), ARM_Q0, ARM_X0, ARM_P0)}
 
 
-@pytest.mark.parametrize("system", ["arm3", "arm7"])
+@pytest.mark.parametrize("system", ["arm3", "arm7", "many3"])
 @pytest.mark.parametrize("slack", ["square", "exp"])
 def test_compact_form_equals_unrolled_form(system, slack):
     """Same names, inputs and outputs, and the same numbers to round-off: both levels, both discretisations."""
@@ -143,12 +161,24 @@ def test_auto_form_is_unrolled_for_small_systems_and_compact_for_large():
 
 
 @needs_cc
-def test_compact_form_compiled_equals_interpreted(tmp_path):
-    from roscom_opt import codegen
-    m = ro.ConstraintManifold(arm_set(), 0.99, "cvar", map_form="compact")
+@pytest.mark.parametrize("system", ["arm3", "many3"])
+def test_compact_form_compiled_equals_interpreted(system, tmp_path, monkeypatch):
+    """The generated C, the hand-written kernels (roscom_opt/kernels.py) in it, against the interpreted Functions.
+
+    ``many3`` runs the low-rank factor and solves in C, and (with the polar kernel's limit at 0) the polar kernel.
+    """
+    from roscom_opt import codegen, compact
+    if system == "many3":
+        monkeypatch.setattr(compact, "POLAR_UNROLLED_MAX", 0)
+        compact._polar.cache_clear()
+    cs, q0, x0, p0 = _systems()[system]
+    m = ro.ConstraintManifold(cs, 0.99, "cvar", map_form="compact")
     compiled = codegen.compile_functions(m.functions, directory=tmp_path)
+    compact._polar.cache_clear()
+    source = (tmp_path / "roscom_manifold.c").read_text()
+    assert ("rk_lowrank_factor" in source and "rk_polar" in source) == (system == "many3")
     rng = np.random.default_rng(3)
-    for state in _states(m, ARM_Q0, ARM_X0, ARM_P0, rng, n=3):
+    for state in _states(m, q0, x0, p0, rng, n=3):
         for name in MAPS:
             fn = m.functions[name]
             args = {k: state[k] for k in fn.name_in()}

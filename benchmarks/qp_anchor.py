@@ -1,0 +1,304 @@
+"""The safety layer's step against a QP safety filter on the same tightened rows and the same states.
+
+The anchor is what a controls engineer would otherwise run: ``min |u - u_ref|^2`` subject to the
+tightened rows linearised at the state, ``J_q u <= -K_c (g - b)`` on inequality rows,
+``J_q u = -K_c (f - target)`` on equality rows, and the velocity box, solved by a persistent
+DAQP workspace (``daqp.Model``: update, then solve), ProxQP (``proxsuite.proxqp.dense``, warm
+start) and OSQP (``osqp.OSQP``, warm start), at 1e-9 tolerances. Every step, one call each in turn
+(interleaved, so a burst of load hits all alike): the default compiled ``SafetyLayer.command``
+(velocity level, discrete map), then the three solvers on the rows and state that step's map
+evaluated (``J_q``, ``g_rows``; ``u_ref`` a random velocity reference). The state moves with the
+layer's command.
+
+Systems: the KUKA iiwa of ``pybullet_data`` with the origins of links 3 to 7 kept clear of spheres
+(5 points x 10 spheres + 14 joint limits = 64 rows; 5 x 17 + 14 + the flange above a table = 100),
+the 20-joint minitaur (``quadruped/minitaur_rainbow_dash_v1.urdf`` as one ``UrdfTree``; 20 joint
+ranges, each foot's height and reach, 4 foot pairs apart: 40 rows), the generated chains 50 x 10 and
+7 x 35 (``_common.chain_manifold``), the 7-joint 15-row arm and the circle.
+
+Besides the medians: ``step``, the compiled step alone (one foreign call, no Python staging), and
+the multiply-adds of the map's linear algebra per step by the cost model of its form (the low-rank
+factor ``m n^2`` twice, solves ``4 m n`` a column for the correction, the chord steps and the
+projection's ``k`` columns, the polar step ``3 nz k^2 + 10 k^3``; the dense form ``m^2 nz / 2 + m^3 / 6``
+a factor, ``m^2 + m nz`` a column) with the GFlop/s they make at the step's median, beside a
+single-thread dgemm (numpy, 256 x 256) timed in the same run. ``--acceleration`` also times the
+acceleration-level layer's command at the same states, at rest.
+
+A package without this benchmark's kernels runs it too, for a before-and-after in one scene:
+``git worktree add /tmp/before COMMIT && PYTHONPATH=/tmp/before python benchmarks/qp_anchor.py ...``.
+
+    python benchmarks/qp_anchor.py [--quick] [--steps 2000] [--systems kuka64,kuka100,...] [--acceleration]
+                                   [--out ...]
+"""
+from __future__ import annotations
+
+import importlib.util
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the dgemm anchor is single-threaded, as the step is
+
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+
+import roscom_opt as ro  # noqa: E402
+from _common import arm_manifold, chain_manifold, circle_manifold, parser, stats, write_json  # noqa: E402
+from roscom_opt import compact  # noqa: E402
+from roscom_opt.discrete import CHORD_ITERATIONS  # noqa: E402
+from roscom_opt.tangent import POLAR_ITERATIONS  # noqa: E402
+
+DT, V_MAX, K_C = 0.01, 1.5, 10.0
+# The anchors, by the module each needs; one that is not installed is left out and said so.
+SOLVERS = {"daqp": "daqp", "proxqp": "proxsuite", "osqp": "osqp"}
+SYSTEMS = "kuka64,kuka100,minitaur40,50x10,7x35,arm7,circle"
+
+
+# ----- systems -----------------------------------------------------------------------------
+
+def kuka_manifold(n_spheres: int, table: bool, n_points: int = 5, seed: int = 0):
+    """The iiwa's link origins kept out of spheres (measured with 5 mm noise), its joints inside 95% of their range."""
+    import pybullet_data
+    arm = ro.UrdfChain.from_urdf(f"{pybullet_data.getDataPath()}/kuka_iiwa/model.urdf",
+                                 base_link="lbr_iiwa_link_0", tip_link="lbr_iiwa_link_7")
+    q = ca.SX.sym("q", arm.n_joints)
+    q0 = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0])
+    links = [f"lbr_iiwa_link_{i}" for i in range(8 - n_points, 8)]
+    points = [arm.frame_position(q, link) for link in links]
+    at_home = [np.array(v).ravel() for v in ca.Function("p", [q], points)(q0)]
+    rng = np.random.default_rng(seed)
+    spheres = []
+    while len(spheres) < n_spheres:  # clutter around the arm, none closer than 15 cm to a link point at home
+        centre, radius = rng.uniform([-0.8, -0.8, 0.0], [0.8, 0.8, 1.4]), rng.uniform(0.05, 0.15)
+        if min(np.linalg.norm(centre - p) for p in at_home) > radius + 0.15:
+            spheres.append((centre, radius))
+    cs = ro.ConstraintSet(q)
+    noise = ro.Gaussian(0.0, 0.005)
+    for i, point in enumerate(points):
+        for j, (centre, radius) in enumerate(spheres):
+            cs.add_inequality(f"{links[i]}_sphere{j}", radius - ca.norm_2(point - ca.DM(centre)), noise=noise)
+    lo, hi = arm.position_limits
+    for i, name in enumerate(arm.joint_names):
+        cs.add_inequality(f"{name}_upper", q[i] - 0.95 * hi[i])
+        cs.add_inequality(f"{name}_lower", 0.95 * lo[i] - q[i])
+    if table:
+        cs.add_inequality("flange_above_table", 0.1 - points[-1][2], noise=noise)
+    return cs.tighten(0.99, "cvar"), q0
+
+
+def minitaur_manifold():
+    """The 20-joint minitaur as one tree: joint ranges, each foot's height and reach, four foot pairs apart."""
+    import pybullet_data
+    tree = ro.UrdfTree.from_urdf(f"{pybullet_data.getDataPath()}/quadruped/minitaur_rainbow_dash_v1.urdf")
+    n = tree.n_joints
+    q = ca.SX.sym("q", n)
+    q0 = np.zeros(n)
+    sides = ("front_rightR", "front_rightL", "front_leftL", "front_leftR",
+             "back_rightR", "back_rightL", "back_leftL", "back_leftR")
+    feet = [tree.frame_position(q, f"lower_leg_{s}_link") for s in sides]
+    home = [np.array(v).ravel() for v in ca.Function("f", [q], feet)(q0)]
+    cs = ro.ConstraintSet(q)
+    for i in range(n):
+        cs.add_inequality(f"{tree.joint_names[i]}_range", (q[i] - q0[i]) ** 2 - 1.0)
+    for s, foot, h in zip(sides, feet, home):
+        cs.add_inequality(f"{s}_height", h[2] - 0.1 - foot[2], noise=ro.Gaussian(0.0, 0.005))
+        cs.add_inequality(f"{s}_reach", ca.sumsqr(foot - ca.DM(h)) - 0.15 ** 2)
+    for a, b in ((0, 2), (1, 3), (4, 6), (5, 7)):
+        gap = float(np.linalg.norm(home[a] - home[b]))
+        cs.add_inequality(f"{sides[a]}_{sides[b]}_apart", (0.5 * gap) ** 2 - ca.sumsqr(feet[a] - feet[b]))
+    return cs.tighten(0.99, "cvar"), q0
+
+
+def build(name: str):
+    if name == "kuka64":
+        return kuka_manifold(10, False)
+    if name == "kuka100":
+        return kuka_manifold(17, True)
+    if name == "minitaur40":
+        return minitaur_manifold()
+    if name == "arm7":
+        return arm_manifold()
+    if name == "circle":
+        return circle_manifold()
+    joints, rows = (int(v) for v in name.split("x"))
+    return chain_manifold(joints, rows)
+
+
+# ----- the cost model ----------------------------------------------------------------------
+
+def lowrank(m) -> bool:
+    """Whether the manifold's maps factor ``J J^T`` in its low-rank form (False for a package without it)."""
+    return m.resolved_map_form == "compact" and getattr(compact, "lowrank", lambda rows, n: False)(m.n_rows, m.nq)
+
+
+def multiply_adds(m) -> int:
+    """Multiply-adds of one discrete velocity map's linear algebra, by the cost model of its form."""
+    rows, n, nz, k = m.n_rows, m.nq, m.nz, m.tangent_dim
+    if lowrank(m):
+        factor, column = rows * n * n, 4 * rows * n
+    else:
+        factor, column = rows * rows * nz // 2 + rows ** 3 // 6, rows * rows + rows * nz
+    polar = 3 * nz * k * k + (3 * POLAR_ITERATIONS - 2) * k ** 3
+    return 2 * factor + (1 + CHORD_ITERATIONS + k) * column + polar
+
+
+# ----- the QP filters ------------------------------------------------------------------------
+
+class Filters:
+    """DAQP, ProxQP and OSQP set up once on the first step's rows, updated and solved every step."""
+
+    def __init__(self, n: int, equality: np.ndarray):
+        self.n, self.eq = n, equality
+        self.m = equality.size
+        self.daqp = self.prox = self.osqp = None
+        self.u = {}
+
+    def data(self, J, g, u_ref):
+        rhs = -K_C * g
+        lower = np.where(self.eq, rhs, -1e30)
+        return J, rhs, lower, -u_ref
+
+    def solve_daqp(self, J, rhs, lower, f):
+        import daqp
+        n = self.n
+        bu = np.concatenate([np.full(n, V_MAX), rhs])
+        bl = np.concatenate([np.full(n, -V_MAX), lower])
+        if self.daqp is None:
+            self.daqp = daqp.Model()
+            sense = np.zeros(n + self.m, dtype=np.intc)
+            sense[n:][self.eq] = 5
+            self.daqp.setup(np.eye(n), f, J, bu, bl, sense)
+        else:
+            self.daqp.update(f=f, A=J, bupper=bu, blower=bl)
+        x, _, flag, _ = self.daqp.solve()
+        self.u["daqp"] = x if flag >= 1 else None
+
+    def solve_proxqp(self, J, rhs, lower, f):
+        from proxsuite import proxqp
+        n, eq = self.n, self.eq
+        A, b = J[eq], rhs[eq]
+        C, l, u = J[~eq], lower[~eq], rhs[~eq]
+        box = np.full(n, V_MAX)
+        if self.prox is None:
+            self.prox = proxqp.dense.QP(n, int(eq.sum()), int((~eq).sum()), True)
+            self.prox.settings.eps_abs = 1e-9
+            self.prox.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self.prox.init(np.eye(n), f, A, b, C, l, u, -box, box)
+        else:
+            self.prox.update(g=f, A=A, b=b, C=C, l=l, u=u)
+        self.prox.solve()
+        self.u["proxqp"] = self.prox.results.x
+
+    def solve_osqp(self, J, rhs, lower, f):
+        import osqp
+        n = self.n
+        A = sp.csc_matrix(np.vstack([np.eye(n), np.where(J == 0.0, 1e-300, J)]))  # a fixed pattern
+        lo = np.concatenate([np.full(n, -V_MAX), lower])
+        hi = np.concatenate([np.full(n, V_MAX), rhs])
+        if self.osqp is None:
+            self.osqp = osqp.OSQP()
+            self.osqp.setup(P=sp.csc_matrix(np.eye(n)), q=f, A=A, l=lo, u=hi, eps_abs=1e-9, eps_rel=1e-9,
+                            verbose=False, polishing=False, max_iter=10000)
+        else:
+            self.osqp.update(q=f, Ax=A.data, l=lo, u=hi)
+        self.u["osqp"] = self.osqp.solve().x
+
+
+def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
+    t0 = time.perf_counter()
+    m, q0 = build(name)
+    built = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
+    compile_s = time.perf_counter() - t0
+    accel = ro.SafetyLayer(m, dt=DT, level="acceleration", velocity_limit=V_MAX, acceleration_limit=20.0,
+                           compiled=True) if acceleration else None
+    equality = np.array([not r.has_slack for r in m.rows])
+    filters = Filters(m.nq, equality)
+    rng = np.random.default_rng(seed)
+    q = q0.copy()
+    layer.reset(q)
+    if accel is not None:
+        accel.reset(q, dq0=np.zeros(m.nq))
+    clock = time.perf_counter_ns
+    solvers = [k for k, module in SOLVERS.items() if importlib.util.find_spec(module) is not None]
+    names = ("command", "step", *solvers) + (("acceleration",) if accel else ())
+    times = {k: np.empty(steps) for k in names}
+    c, ptr = layer._c, layer._pointers
+    for i in range(steps):
+        alpha = rng.uniform(-1, 1, layer.action_dim)
+        t = clock()
+        u = layer.command(alpha, q)
+        times["command"][i] = clock() - t
+        out = layer.outputs
+        J = out["J_q"].reshape(m.nq, m.n_rows).T.copy()
+        data = filters.data(J, out["g_rows"].copy(), rng.uniform(-V_MAX, V_MAX, m.nq))
+        # The same step again as one foreign call, from the state the command left (its own next step).
+        t = clock()
+        c.step(ptr["alpha"], ptr["q"], None, None, None, None, ptr["command"])
+        times["step"][i] = clock() - t
+        for solver in solvers:
+            solve = getattr(filters, f"solve_{solver}")
+            t = clock()
+            solve(*data)
+            times[solver][i] = clock() - t
+        if accel is not None:  # the acceleration level at the same state, at rest
+            t = clock()
+            accel.command(alpha, q, np.zeros(m.nq))
+            times["acceleration"][i] = clock() - t
+        q = q + DT * u
+    result = {k: stats(v / 1e3) for k, v in times.items()}
+    macs = multiply_adds(m)
+    result.update(rows=m.n_rows, joints=m.nq, tangent_dim=m.tangent_dim, form=m.resolved_map_form,
+                  lowrank=lowrank(m),
+                  multiply_adds=macs, gflops=2 * macs / (result["step"]["median_us"] * 1e3),
+                  build_s=built, compile_s=compile_s,
+                  ratio_daqp=result["command"]["median_us"] / result["daqp"]["median_us"] if "daqp" in result
+                  else None)
+    return result
+
+
+def dgemm_gflops(size: int = 256, repeats: int = 50) -> float:
+    a, b = np.random.rand(size, size), np.random.rand(size, size)
+    a @ b
+    t = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ b
+        t.append(time.perf_counter() - t0)
+    return 2 * size ** 3 / np.median(t) / 1e9
+
+
+def main(argv=None):
+    ap = parser(__doc__, 2000)
+    ap.add_argument("--systems", default=SYSTEMS, help=f"comma-separated (default {SYSTEMS})")
+    ap.add_argument("--acceleration", action="store_true", help="also time the acceleration-level layer")
+    args = ap.parse_args(argv)
+    systems = ["7x35", "circle"] if args.quick else args.systems.split(",")
+    steps = 50 if args.quick else args.steps
+    results = {"dgemm_gflops_before": dgemm_gflops()}
+    print(f"single-thread dgemm 256: {results['dgemm_gflops_before']:.1f} GFlop/s")
+    print(f"{'system':12s} {'rows':>4s} {'n':>3s} {'form':>8s} {'MACs':>8s} {'command':>8s} {'step':>8s} "
+          f"{'GFlop/s':>7s} {'DAQP':>7s} {'cmd/DAQP':>8s} {'ProxQP':>7s} {'OSQP':>7s} {'compile s':>9s}")
+    for name in systems:
+        r = measure(name, steps, args.acceleration)
+        results[name] = r
+        form = "lowrank" if r["lowrank"] else r["form"]
+        anchor = {k: f"{r[k]['median_us']:7.1f}" if k in r else "    n/a" for k in SOLVERS}
+        print(f"{name:12s} {r['rows']:4d} {r['joints']:3d} {form:>8s} {r['multiply_adds']:8d} "
+              f"{r['command']['median_us']:8.1f} {r['step']['median_us']:8.1f} {r['gflops']:7.2f} "
+              f"{anchor['daqp']} {r['ratio_daqp'] or float('nan'):8.2f} {anchor['proxqp']} {anchor['osqp']} "
+              f"{r['compile_s']:9.1f}"
+              + (f"  acceleration {r['acceleration']['median_us']:.1f}" if "acceleration" in r else ""), flush=True)
+    results["dgemm_gflops_after"] = dgemm_gflops()
+    print(f"single-thread dgemm 256: {results['dgemm_gflops_after']:.1f} GFlop/s (after); medians in us")
+    write_json("qp_anchor", results, args.out, argv)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,229 @@
+/* roscom_opt's linear-algebra kernels: allocation-free loops that replace the generated bodies of
+ * the maps' kernel Functions (roscom_opt/kernels.py). Each computes what its CasADi definition in
+ * roscom_opt/compact.py computes, in the same order up to round-off; the interpreted path runs
+ * those definitions. Every kernel is written once per size (RK_M, RK_N, RK_K, RK_NZ, RK_IT are
+ * replaced by the system's constants, RK_SIZES by them joined), so that the loops have constant
+ * trip counts that the compiler unrolls and vectorises; scratch is on the stack, nothing is
+ * allocated. A NULL input is all zeros and a NULL output is not wanted, as in CasADi's calling
+ * convention. Matrices are column-major. */
+/* @common */
+#define RK_PIVOT_FLOOR 1e-24 /* roscom_opt.tangent._PIVOT_FLOOR */
+#if defined(__GNUC__) && !defined(__clang__)
+#define RK_UNROLL _Pragma("GCC unroll 16")
+#else
+#define RK_UNROLL
+#endif
+
+/* x, or the zeros that a NULL x stands for (written into the n values of zeros). */
+static const casadi_real* rk_input(const casadi_real* x, casadi_real* zeros, long n) {
+  long i;
+  if (x) return x;
+  for (i = 0; i < n; ++i) zeros[i] = 0.0;
+  return zeros;
+}
+
+/* @lowrank_factor
+ * (U^T, d, damping) -> (F, smallest pivot): the factor of A = U U^T + diag(d) + damping I (U is
+ * m x n) in the order of its rows. The Cholesky factor of A is L[i][j] = u_i . w_j (i > j) with
+ * pivots p_j, where M_0 = I, v_j = M_j u_j, p_j^2 = d_j + damping + u_j . v_j, w_j = v_j / p_j and
+ * M_{j+1} = M_j - w_j w_j^T: m n^2 multiply-adds instead of m^3 / 6. A pivot at or below the floor
+ * drops its column (w_j = 0), as the semi-definite Cholesky does. F holds [w_j; 1 / p_j] in column j
+ * (the definition holds p_j: F is only passed from this kernel to the solves, which multiply). */
+static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_real** res) {
+  enum { m = RK_M, n = RK_N };
+  casadi_real z0[n * m], z1[m], M[n * n], f0[(n + 1) * m], smallest = 0.0;
+  const casadi_real* ut = rk_input(arg[0], z0, n * m);
+  const casadi_real* d = rk_input(arg[1], z1, m);
+  casadi_real damping = arg[2] ? arg[2][0] : 0.0;
+  casadi_real* f = res[0] ? res[0] : f0;
+  int i, a, j;
+  for (i = 0; i < n * n; ++i) M[i] = 0.0;
+  for (i = 0; i < n; ++i) M[i * n + i] = 1.0;
+  for (j = 0; j < m; ++j) {
+    const casadi_real* u = ut + (long)j * n;
+    casadi_real w[n], uv = 0.0, pivot2, p;
+    RK_UNROLL
+    for (i = 0; i < n; ++i) w[i] = 0.0;
+    RK_UNROLL
+    for (a = 0; a < n; ++a) {
+      RK_UNROLL
+      for (i = 0; i < n; ++i) w[i] += M[a * n + i] * u[a];
+    }
+    RK_UNROLL
+    for (i = 0; i < n; ++i) uv += u[i] * w[i];
+    pivot2 = d[j] + damping + uv;
+    p = sqrt(fmax(pivot2, RK_PIVOT_FLOOR));
+    if (pivot2 > RK_PIVOT_FLOOR) {
+      RK_UNROLL
+      for (i = 0; i < n; ++i) w[i] /= p;
+      RK_UNROLL
+      for (a = 0; a < n; ++a) {
+        RK_UNROLL
+        for (i = 0; i < n; ++i) M[a * n + i] -= w[i] * w[a];
+      }
+    } else {
+      RK_UNROLL
+      for (i = 0; i < n; ++i) w[i] = 0.0;
+    }
+    RK_UNROLL
+    for (i = 0; i < n; ++i) f[(long)j * (n + 1) + i] = w[i];
+    f[(long)j * (n + 1) + n] = 1.0 / p;
+    smallest = j ? fmin(smallest, p) : p;
+  }
+  if (res[1]) res[1][0] = smallest;
+  return 0;
+}
+
+/* @lowrank_solve
+ * (U^T, F, B) -> (X, U^T X) with A X = B, F from the factor: forward substitution
+ * y_j = (b_j - u_j . t) / p_j, t += w_j y_j; back substitution x_j = (y_j - w_j . r) / p_j,
+ * r += u_j x_j, whose final r is U^T X: 4 m n k multiply-adds. With RK_PROJECT, the inputs are
+ * (U^T, F, N_q, E N_s) and B = U N_q + E N_s (the projection's J N_prev). t and r are held n x k
+ * row by row (k contiguous), so the columns of B are swept together. */
+static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_real** res) {
+  enum { m = RK_M, n = RK_N, k = RK_K, project = RK_PROJECT };
+  casadi_real z0[n * m], z1[(n + 1) * m], z2[m * k], z3[n * k], x0[m * k], t[n * k], r[n * k];
+  const casadi_real* ut = rk_input(arg[0], z0, n * m);
+  const casadi_real* f = rk_input(arg[1], z1, (n + 1) * m);
+  const casadi_real* b = rk_input(arg[project ? 3 : 2], z2, m * k);
+  const casadi_real* nq = project ? rk_input(arg[2], z3, n * k) : 0;
+  casadi_real* x = res[0] ? res[0] : x0;
+  int i, j, c;
+  for (i = 0; i < n * k; ++i) t[i] = r[i] = 0.0;
+  for (j = 0; j < m; ++j) {
+    const casadi_real *u = ut + (long)j * n, *w = f + (long)j * (n + 1);
+    casadi_real acc[k];
+    RK_UNROLL
+    for (c = 0; c < k; ++c) acc[c] = b[(long)c * m + j];
+    if (project) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) {
+        RK_UNROLL
+        for (i = 0; i < n; ++i) acc[c] += u[i] * nq[c * n + i];
+      }
+    }
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) acc[c] -= u[i] * t[i * k + c];
+    }
+    RK_UNROLL
+    for (c = 0; c < k; ++c) {
+      acc[c] *= w[n];
+      x[(long)c * m + j] = acc[c];
+    }
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) t[i * k + c] += w[i] * acc[c];
+    }
+  }
+  for (j = m - 1; j >= 0; --j) {
+    const casadi_real *u = ut + (long)j * n, *w = f + (long)j * (n + 1);
+    casadi_real acc[k];
+    RK_UNROLL
+    for (c = 0; c < k; ++c) acc[c] = x[(long)c * m + j];
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) acc[c] -= w[i] * r[i * k + c];
+    }
+    RK_UNROLL
+    for (c = 0; c < k; ++c) {
+      acc[c] *= w[n];
+      x[(long)c * m + j] = acc[c];
+    }
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) r[i * k + c] += u[i] * acc[c];
+    }
+  }
+  if (res[1])
+    for (c = 0; c < k; ++c)
+      for (i = 0; i < n; ++i) res[1][c * n + i] = r[i * k + c];
+  return 0;
+}
+
+/* @polar
+ * (X) -> (N, defect): the polar factor of X (nz x k) after RK_IT Newton-Schulz steps run on the
+ * k x k Gram matrix (roscom_opt.compact._polar): G = X^T X, M_i = 1.5 I - 0.5 G_i,
+ * P_{i+1} = P_i M_i, G_{i+1} = M_i G_i M_i; N = X P; the defect max |N^T N - I|. */
+static void rk_polar_product_RK_SIZES(const casadi_real* a, const casadi_real* b, casadi_real* c) {
+  enum { k = RK_K };
+  int i, j, l;
+  for (j = 0; j < k; ++j) { /* c = a b, column by column */
+    casadi_real* cj = c + j * k;
+    RK_UNROLL
+    for (i = 0; i < k; ++i) cj[i] = 0.0;
+    RK_UNROLL
+    for (l = 0; l < k; ++l) {
+      const casadi_real* al = a + l * k;
+      casadi_real blj = b[j * k + l];
+      RK_UNROLL
+      for (i = 0; i < k; ++i) cj[i] += al[i] * blj;
+    }
+  }
+}
+
+
+static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
+  enum { nz = RK_NZ, k = RK_K, iterations = RK_IT };
+  casadi_real z0[nz * k], n0[nz * k], rows[nz * k], g[k * k], p[k * k], mm[k * k], tmp[k * k], defect = 0.0;
+  const casadi_real* x = rk_input(arg[0], z0, nz * k);
+  casadi_real* out = res[0] ? res[0] : n0;
+  int i, j, a, it;
+  /* G = X^T X as a sum of outer products of X's rows (held row by row, k contiguous) */
+  for (a = 0; a < nz; ++a) {
+    RK_UNROLL
+    for (j = 0; j < k; ++j) rows[a * k + j] = x[(long)j * nz + a];
+  }
+  for (i = 0; i < k * k; ++i) g[i] = 0.0;
+  for (a = 0; a < nz; ++a) {
+    const casadi_real* ra = rows + a * k;
+    RK_UNROLL
+    for (j = 0; j < k; ++j) {
+      RK_UNROLL
+      for (i = 0; i < k; ++i) g[j * k + i] += ra[i] * ra[j];
+    }
+  }
+  for (i = 0; i < k * k; ++i) p[i] = 0.0;
+  for (i = 0; i < k; ++i) p[i * k + i] = 1.0;
+  for (it = 0; it < iterations; ++it) {
+    for (i = 0; i < k * k; ++i) mm[i] = -0.5 * g[i];
+    for (i = 0; i < k; ++i) mm[i * k + i] += 1.5;
+    rk_polar_product_RK_SIZES(p, mm, tmp); /* tmp = P M */
+    for (i = 0; i < k * k; ++i) p[i] = tmp[i];
+    if (it + 1 == iterations) break;
+    rk_polar_product_RK_SIZES(g, mm, tmp); /* G = M (G M) */
+    rk_polar_product_RK_SIZES(mm, tmp, g);
+  }
+  for (j = 0; j < k; ++j) { /* N = X P, column by column */
+    casadi_real* col = out + (long)j * nz;
+    for (i = 0; i < nz; ++i) col[i] = 0.0;
+    RK_UNROLL
+    for (a = 0; a < k; ++a) {
+      const casadi_real* xa = x + (long)a * nz;
+      casadi_real pa = p[j * k + a];
+      for (i = 0; i < nz; ++i) col[i] += xa[i] * pa;
+    }
+  }
+  /* the defect from N^T N, accumulated as G was */
+  for (a = 0; a < nz; ++a) {
+    RK_UNROLL
+    for (j = 0; j < k; ++j) rows[a * k + j] = out[(long)j * nz + a];
+  }
+  for (i = 0; i < k * k; ++i) g[i] = 0.0;
+  for (a = 0; a < nz; ++a) {
+    const casadi_real* ra = rows + a * k;
+    RK_UNROLL
+    for (j = 0; j < k; ++j) {
+      RK_UNROLL
+      for (i = 0; i < k; ++i) g[j * k + i] += ra[i] * ra[j];
+    }
+  }
+  for (j = 0; j < k; ++j)
+    for (i = 0; i < k; ++i) defect = fmax(defect, fabs(g[j * k + i] - (i == j)));
+  if (res[1]) res[1][0] = defect;
+  return 0;
+}
