@@ -4,12 +4,13 @@
 (tightened) or ATACOM (``risk="none"``), ``mode`` decides null-space map or
 QP projection, ``level`` velocity or acceleration commands.
 
-The hot path, :meth:`SafetyLayer.command`, in null-space mode with a compiler, is one call
-of the generated C controller's step (:mod:`roscom_opt.controller`): the same code a robot's
-controller links, so the two cannot drift apart. The interpreted path (``compiled=False``) and
-QP mode run the same step in Python around the map Function, bound once to preallocated arrays
-through ``Function.buffer()``. Nothing symbolic is built and nothing is allocated per step but
-the returned copy.
+The hot path, :meth:`SafetyLayer.command`, with a compiler, is one call of the generated C
+controller's step (:mod:`roscom_opt.controller`): the same code a robot's controller links, so
+the two cannot drift apart; QP mode projects that step's command in Python, from the rows the
+step left in its workspace (one library for both modes). The interpreted path (``compiled=False``)
+runs the same step in Python around the map Function, bound once to preallocated arrays through
+``Function.buffer()``. Nothing symbolic is built and nothing is allocated per step but the
+returned copy (and, in QP mode, the projection's arrays and the workspace's snapshot).
 """
 from __future__ import annotations
 
@@ -166,10 +167,12 @@ class SafetyLayer:
                              "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0,
                              "tracking_margin": 0.0, "cascade_restarts": 0, "actions_clipped": 0,
                              "infeasible_steps": 0, "tracking_capped": False}
-        self._c = self._compile_step(compiled) if mode == "nullspace" and compiled is not False else None
+        # Both modes run the compiled step (QP mode projects its command afterwards, from the rows the
+        # step leaves in the workspace): one library, cached by its sources, whatever the mode.
+        self._c = self._compile_step(compiled) if compiled is not False else None
         if self._c is None:
-            # A null-space layer whose C step did not compile runs interpreted (warned once, above).
-            self._functions = self._select_functions(compiled if mode == "qp" else False)
+            # A layer whose C step did not compile runs interpreted (warned once, above).
+            self._functions = self._select_functions()
             self._bind()
         else:
             self._bind_compiled_step()
@@ -248,20 +251,16 @@ class SafetyLayer:
             self._tracking.share(c.view("innovation_sums"), c.view("margin"), c.view("innovation_count", ctypes.c_long),
                                  c.view("tracking_cap"))
         self._u = c.outputs["u"]
+        self._J_q = c.outputs["J_q"].reshape(m.nq, m.n_rows).T
+        self._c_predicted = c.view("predicted_prev")
 
-    def _select_functions(self, compiled) -> dict[str, ca.Function]:
-        # Only what this layer calls is compiled: the maps of other levels and discretisations would
-        # multiply the compile time (tens of seconds on a 7-joint arm) for nothing.
+    def _select_functions(self) -> dict[str, ca.Function]:
+        """The Functions the interpreted step calls (the compiled step generates the same ones)."""
         every = self.manifold.functions
         names = [self._map_name, "manifold_jacobian", self._rows_name, "constraint_rows"]
         if self._cascade:
             names.append("discrete_acceleration_start")
-        fns = {name: every[name] for name in names}
-        if compiled is False:
-            return fns
-        from .codegen import compile_functions
-        loaded = self._compiled(lambda: compile_functions(fns), compiled)
-        return fns if loaded is None else loaded
+        return {name: every[name] for name in names}
 
     def _bind(self) -> None:
         m = self.manifold
@@ -540,6 +539,8 @@ class SafetyLayer:
         if self.manifold.offsets_version != self._offsets_version:
             self._new_offsets()
         ptr = self._pointers
+        # QP mode projects after the step: a projection that raises puts the workspace back as it was.
+        snapshot = self._snapshot() if self._qp is not None else None
         code = self._c.step(ptr["alpha"], *self._state_pointers(q, dq, x, dx, p), ptr["command"])
         if code:
             if code < 0:
@@ -548,7 +549,21 @@ class SafetyLayer:
                 self._warn_cascade_restart()
             if code & c_step.WARN_INFEASIBLE:
                 self._infeasible()
-        return self._command.copy()
+        if self._qp is None:
+            return self._command.copy()
+        u_ref = self._command.copy()
+        try:
+            command = self._project(u_ref)
+        except BaseException:
+            self._restore(snapshot)
+            raise
+        # The projection moved the command; the rows the step predicted move with it, to first order.
+        moved = self._J_q @ (command - u_ref)
+        if self._tracking is not None:
+            self._c_predicted += (self.dt if self.level == "velocity" else 0.5 * self.dt ** 2) * moved
+        if self._cascade:
+            self._psi_prev += 0.5 * self.dt * moved
+        return command
 
     def _stage_state(self, q, dq, x, dx, p) -> None:
         if q is None:
@@ -680,7 +695,7 @@ class SafetyLayer:
         self._map.trigger()
 
     def _project(self, u_ref: np.ndarray) -> np.ndarray:
-        out = self._map.out
+        out = self.outputs
         J_q, g, J_x_dx = self._J_q, out["g_rows"], out["J_x_dx"]
         gamma = self.qp_gamma
         if self.level == "velocity":

@@ -226,6 +226,52 @@ def test_infeasible_qp_falls_back_or_raises():
         layer.command([0.5], start)
 
 
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_qp_mode_runs_the_compiled_step_and_equals_the_interpreted_path(level, monkeypatch):
+    """QP mode compiles no library of its own (the null-space step's, projected in Python), and from the
+    same state it commands what the interpreted QP layer commands."""
+    from roscom_opt import codegen
+    monkeypatch.setattr(codegen, "compile_functions", lambda *a, **k: pytest.fail("a second library"))
+    m = arm_set().tighten(0.99, "cvar")
+    kw = dict(level=level, mode="qp", velocity_limit=1.0, acceleration_limit=10.0, qp_gamma=0.5)
+    compiled, interpreted = ro.SafetyLayer(m, DT, compiled=True, **kw), ro.SafetyLayer(m, DT, compiled=False, **kw)
+    assert compiled.compiled and not interpreted.compiled
+    q, dq = ARM_Q0.copy(), np.zeros(3)
+    for layer in (compiled, interpreted):
+        layer.reset(q, dq, ARM_X0, ARM_P0)
+    rng = np.random.default_rng(2)
+    projected = 0
+    for _ in range(150):
+        alpha = rng.uniform(-1, 1, 3)
+        u = compiled.command(alpha, q, dq, ARM_X0, None, ARM_P0)
+        np.testing.assert_allclose(u, interpreted.command(alpha, q, dq, ARM_X0, None, ARM_P0), rtol=1e-9, atol=1e-10)
+        projected += compiled.diagnostics["qp_status"] != "reference feasible"
+        interpreted.slack[:] = compiled.slack  # the same state next step (they part at thresholds otherwise)
+        interpreted._N_prev[:] = compiled._N_prev
+        interpreted._psi_prev[:] = compiled._psi_prev
+        if level == "velocity":
+            q = q + DT * u
+        else:
+            q, dq = q + DT * dq + 0.5 * DT ** 2 * u, dq + DT * u
+    assert projected > 5
+
+
+def test_a_qp_failure_leaves_the_compiled_layer_as_it_was():
+    q = ca.SX.sym("q", 2)
+    cs = ro.ConstraintSet(q)
+    cs.add_equality("line", q[0] - 1.0)
+    layer = ro.SafetyLayer(cs.tighten(0.99, "none"), DT, mode="qp", velocity_limit=0.1, qp_fallback="raise",
+                           compiled=True)
+    start = np.array([0.0, 0.0])
+    layer.reset(start)
+    before = (layer.slack.copy(), layer._N_prev.copy(), layer.diagnostics["steps"])
+    with pytest.raises(QPSolverError, match="infeasible"):
+        layer.command([0.5], start)
+    after = (layer.slack.copy(), layer._N_prev.copy(), layer.diagnostics["steps"])
+    for a, b in zip(before, after):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "interpreted"])
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
 def test_copies_of_a_layer_mid_episode_command_bit_identically(level, compiled):
