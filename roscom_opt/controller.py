@@ -18,6 +18,7 @@ that two controllers link into one program.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import math
 import os
@@ -84,12 +85,7 @@ class ControllerSource:
                       "positions": "constraint_rows"}
         if self.cascade:
             self.roles["start"] = "discrete_acceleration_start"
-        self._c_names = {}
-        self.functions: list[ca.Function] = []
-        for source in dict.fromkeys(self.roles.values()):
-            c_name = f"{self.name}_{source}"
-            self._c_names[source] = c_name
-            self.functions.append(_renamed(every[source], c_name))
+        self._c_names = {source: f"{self.name}_{source}" for source in dict.fromkeys(self.roles.values())}
         self.map = every[self.roles["map"]]
         self.outputs = {}
         offset = 0
@@ -97,6 +93,12 @@ class ControllerSource:
             self.outputs[self.map.name_out(i)] = (offset, self.map.nnz_out(i))
             offset += self.map.nnz_out(i)
         self.n_out = offset
+
+    @functools.cached_property
+    def functions(self) -> list[ca.Function]:
+        """The Functions the step calls, under their C names (traced only when C is written)."""
+        every = self.manifold.functions
+        return [_renamed(every[source], c_name) for source, c_name in self._c_names.items()]
 
     # ---- the files -------------------------------------------------------------------------------
     def _substitute(self, text: str, source: str) -> str:
@@ -197,8 +199,6 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
     The system file must define ``layer_options`` (at least ``dt``): a controller's period, level,
     limits and gains are part of its safety promise, so none is guessed. QP mode is Python-only.
     """
-    from .layer import SafetyLayer  # the layer decides the options' defaults, as in training
-
     path = getattr(system, "path", "the system")
     if not system.layer_options:
         raise InvalidParameterError(
@@ -332,8 +332,16 @@ class CompiledStep:
         return bool(self._head.ready)
 
 
+# The libraries this process loaded, by what their sources are made from: a second layer on the same
+# system neither writes nor hashes its C again.
+_libraries: dict[tuple, Path] = {}
+
+
 def _compile(source: ControllerSource, directory=None) -> Path:
     """The step's shared library: generated into a staging folder, cached by the hash of its sources."""
+    key = (source.manifold.build_key(), source.level, source.discretisation, source.name)
+    if directory is None and key in _libraries and _libraries[key].is_file():
+        return _libraries[key]
     staging = Path(directory) if directory else cache_dir() / "staging" / f"controller-{os.getpid()}"
     files = source.write_step(staging, "roscom_opt.SafetyLayer")
     digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(files))).hexdigest()[:16]
@@ -346,6 +354,7 @@ def _compile(source: ControllerSource, directory=None) -> Path:
         os.replace(tmp, library)  # atomic: a concurrent loader never sees a half-written library
     if not directory:
         shutil.rmtree(staging, ignore_errors=True)
+        _libraries[key] = library
     return library
 
 
@@ -365,7 +374,7 @@ def _c_double(value: float) -> str:
 
 
 def _package_version() -> str:
-    from . import __version__
+    from .version import __version__
     return __version__
 
 

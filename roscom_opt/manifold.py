@@ -12,7 +12,9 @@ Rows of ``c(q, s, x, p; r)``:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+from collections import OrderedDict
+from dataclasses import astuple, dataclass
 from functools import partial
 from typing import Mapping
 
@@ -30,6 +32,11 @@ RISKS = ("var", "cvar", "cantelli", "exact", "none")
 MAP_FORMS = ("auto", "unrolled", "compact")
 AUTO_UNROLLED_MAX = 8000
 JACOBIAN_UNROLLED_MAX = 10000
+# A manifold's attributes that set numbers only (the maps take them as the input r), never a graph:
+# every other attribute is part of the key under which built maps are shared (build_key).
+NUMBERS_ONLY = frozenset({"eta", "risk", "noise", "offsets", "offsets_version", "bounds", "_functions"})
+BUILT_MAPS_KEPT = 16  # systems whose maps a process keeps (a few MB each at most)
+_built_maps: "OrderedDict[str, dict[str, ca.Function]]" = OrderedDict()
 
 
 def unrolled_size(n_rows: int, nz: int, k: int) -> int:
@@ -198,10 +205,34 @@ class ConstraintManifold:
 
     @property
     def functions(self) -> dict[str, ca.Function]:
-        """Named Functions the layer evaluates; :meth:`generate_c` writes exactly these."""
+        """Named Functions the layer evaluates; :meth:`generate_c` writes exactly these.
+
+        Built once per process for each :meth:`build_key`: a second manifold of the same system (an
+        evaluation env, another eta or noise estimate) shares the first one's Functions.
+        """
         if self._functions is None:
-            self._functions = self._build()
+            key = self.build_key()
+            built = _built_maps.get(key)
+            if built is None:
+                built = _built_maps[key] = self._build()
+                if len(_built_maps) > BUILT_MAPS_KEPT:
+                    _built_maps.popitem(last=False)
+            _built_maps.move_to_end(key)
+            self._functions = dict(built)
         return self._functions
+
+    def build_key(self) -> str:
+        """A digest of everything the Functions are built from; equal keys, equal Functions.
+
+        Every attribute counts but those in ``NUMBERS_ONLY``: the constraints as CasADi serialises
+        their expressions (with their symbols, names, kinds and tolerances), the rows, the slack,
+        ``rank_tol``, the map form, and the size thresholds that decide the form and the Jacobians.
+        """
+        parts = [(name, _key_part(name, value)) for name, value in sorted(vars(self).items())
+                 if name not in NUMBERS_ONLY]
+        parts.append(("thresholds", AUTO_UNROLLED_MAX, JACOBIAN_UNROLLED_MAX, POLAR_ITERATIONS,
+                      self.resolved_map_form))
+        return hashlib.sha256(repr(parts).encode()).hexdigest()
 
     def _build(self) -> dict[str, ca.Function]:
         cs = self.constraint_set
@@ -465,6 +496,23 @@ class ConstraintManifold:
 
     def row_labels(self) -> list[str]:
         return [row.label for row in self.rows]
+
+
+def _key_part(name: str, value):
+    """``value`` as plain data that determines it; a type not known here is refused, not guessed."""
+    if name == "constraint_set":
+        exprs = ca.Function("key", [value.q, value.x, value.p], [ca.vertcat(*[c.expr for c in value])])
+        return exprs.serialize(), [(c.name, c.kind, c.tolerance) for c in value]
+    if isinstance(value, Slack):
+        return value.kind, value.beta
+    if isinstance(value, np.ndarray):
+        return str(value.dtype), value.shape, value.tolist()
+    if isinstance(value, list) and all(isinstance(row, Row) for row in value):
+        return [astuple(row) for row in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise TypeError(f"ConstraintManifold.build_key: attribute {name!r} of type {type(value).__name__} has no key; "
+                    "add it to NUMBERS_ONLY if it never changes the maps, or to _key_part")
 
 
 def _function(name, inputs, outputs, names_in, names_out) -> ca.Function:

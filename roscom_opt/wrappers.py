@@ -5,7 +5,8 @@ wrapper turns each action into the task's joint command. ``info["cost"]``
 passes through untouched, and ``info["safety"]`` carries the layer's
 diagnostics.
 
-A task the wrapper can drive has, besides the gymnasium API:
+A task the wrapper can drive has, besides the gymnasium API (on the env, or on a
+``gym.Wrapper`` in its chain: :func:`~roscom_opt.adapter.adapt` makes one for any env):
 - ``command_level`` (``"velocity"`` or ``"acceleration"``), ``dt``, ``velocity_limit``;
 - ``manifold_state()`` -> dict with ``q, dq, x, dx, p_measured, p_nominal``;
 - ``constraint_set()`` -> the task's :class:`~roscom_opt.ConstraintSet` in ``q, x, p``.
@@ -32,11 +33,23 @@ REQUIRED = ("command_level", "dt", "velocity_limit", "manifold_state", "constrai
 
 
 def _task(env: gym.Env):
-    task = env.unwrapped
-    missing = [name for name in REQUIRED if not hasattr(task, name)]
-    if missing:
-        raise InvalidParameterError(f"{type(task).__name__} cannot be wrapped: it lacks {missing}")
-    return task
+    """The outermost env of the wrapper chain that has the task interface (an adapter, or the env itself)."""
+    layer = env
+    while True:
+        if all(hasattr(layer, name) for name in REQUIRED):
+            break
+        if not isinstance(layer, gym.Wrapper):
+            task = env.unwrapped
+            missing = [name for name in REQUIRED if not hasattr(task, name)]
+            raise InvalidParameterError(f"{type(task).__name__} cannot be wrapped: it lacks {missing}; give it the "
+                                        "interface with roscom_opt.adapt(env, constraints=..., q=..., ...)")
+        layer = layer.env
+    if env.action_space != layer.action_space:
+        # The layer's commands are in the task's units; a wrapper outside it that rescales actions would
+        # change what they mean.
+        raise InvalidParameterError(f"a wrapper outside {type(layer).__name__} changes the action space from "
+                                    f"{layer.action_space} to {env.action_space}: wrap the task itself")
+    return layer
 
 
 class SafeActionWrapper(gym.Wrapper):

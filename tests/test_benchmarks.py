@@ -218,3 +218,11 @@ def test_kinematics_backends(tmp_path):
         assert ours["fk_instr"][0] > 0 and ours["build_s"] > 0
         assert "error" in row["adam"] or row["adam"]["fk_instr"][0] > 0, (robot, row["adam"])
     assert "instr: without / with cse" in out
+
+
+def test_env_build(tmp_path):
+    res, out = _run("env_build", tmp_path)
+    assert "circle" in res
+    for entry in res.values():
+        assert entry["layer_first_s"] > 0 and entry["layer_second_s"] > 0 and entry["env_s"] > 0
+    assert "again" in out

@@ -221,3 +221,73 @@ def test_a_manifold_copies_with_its_functions_and_noise():
         twin.set_noise("wall", ro.Gaussian(0.0, 0.05))  # a copy re-tightens apart from the original
         wall = m.row_labels().index("wall")
         assert twin.offsets[wall] != m.offsets[wall]
+
+
+# ----- the per-process cache of built maps -----------------------------------------------------------
+
+def _floor_set(height=0.5, tolerance=0.0, order=("circle", "floor"), ny=0, np_=0):
+    """The circle system, with a knob for each thing the maps are built from."""
+    import casadi as ca
+    q = ca.SX.sym("q", 2)
+    x, p = ca.SX.sym("x", ny), ca.SX.sym("p", np_)
+    cs = ro.ConstraintSet(q, x=x if ny else None, p=p if np_ else None)
+    rows = {"circle": lambda: cs.add_equality("circle", ca.sqrt(ca.sumsqr(q)) - 1.0, noise=ro.Gaussian(0, 0.05),
+                                              tolerance=tolerance),
+            "floor": lambda: cs.add_inequality("floor", -q[1] - height + (ca.sum1(x) + ca.sum1(p) if ny or np_ else 0),
+                                               noise=ro.Gaussian(0, 0.05))}
+    for name in order:
+        rows[name]()
+    return cs
+
+
+def _map_values(m, q):
+    """The velocity map's command and rows at ``q``, as numbers."""
+    s = m.slack_for(q, np.zeros(m.nx), np.zeros(m.np))
+    fn = m.functions["velocity_map"]
+    out = fn(q=q, s=s, x=np.zeros(m.nx), p=np.zeros(m.np), r=m.offsets, dx=np.zeros(m.nx),
+             N_prev=np.eye(m.nz, m.tangent_dim), alpha=np.full(m.tangent_dim, 0.3), K_c=10.0, v_max=np.full(m.nq, 2.0))
+    return np.r_[np.array(out["u"]).ravel(), np.array(out["c"]).ravel()]
+
+
+def test_a_second_manifold_of_the_same_system_shares_the_built_maps():
+    first = _floor_set().tighten(0.99, "cvar")
+    second = _floor_set().tighten(0.9, "var")  # new symbols, new eta and risk: numbers only
+    assert first.build_key() == second.build_key()
+    assert first.functions["velocity_map"] is second.functions["velocity_map"]
+    assert first.functions is not second.functions  # each manifold has its own dict
+    key = first.build_key()
+    first.set_noise("floor", ro.Gaussian(0.0, 0.2))  # re-tightened: numbers only, the same key
+    assert first.build_key() == key
+
+
+@pytest.mark.parametrize("change", [
+    dict(cset=dict(height=0.4)),                        # a constant inside an expression
+    dict(cset=dict(tolerance=0.2)),                     # an equality band: two slack rows, not one row
+    dict(cset=dict(order=("floor", "circle"))),         # the rows' order
+    dict(cset=dict(ny=1)),                              # an x variable
+    dict(cset=dict(np_=1)),                             # a parameter
+    dict(manifold=dict(slack="exp")),
+    dict(manifold=dict(slack_beta=5.0, slack="exp")),
+    dict(manifold=dict(rank_tol=1e-3)),
+    dict(manifold=dict(map_form="compact")),
+])
+def test_a_different_system_never_gets_anothers_maps(change):
+    options = change.get("manifold", {})
+    base = ro.ConstraintManifold(_floor_set(), 0.99, "cvar", **({"slack": "exp"} if "slack_beta" in options else {}))
+    other = ro.ConstraintManifold(_floor_set(**change.get("cset", {})), 0.99, "cvar", **options)
+    fresh = ro.ConstraintManifold(_floor_set(**change.get("cset", {})), 0.99, "cvar", **options)
+    assert base.functions["velocity_map"] is not other.functions["velocity_map"]
+    assert base.build_key() != other.build_key()
+    # What the cache hands out computes what a fresh build computes.
+    fresh._functions = fresh._build()
+    q = np.array([0.6, 0.8])
+    np.testing.assert_array_equal(_map_values(other, q), _map_values(fresh, q))
+    if "cset" in change and "height" in change["cset"]:
+        assert not np.allclose(_map_values(base, q), _map_values(other, q))
+
+
+def test_an_attribute_the_key_does_not_know_is_refused():
+    m = _floor_set().tighten(0.99, "cvar")
+    m.kernel_options = {"threads": 2}  # a new build input must be keyed, not ignored
+    with pytest.raises(TypeError, match="kernel_options"):
+        m.build_key()

@@ -50,3 +50,11 @@ def test_readme_urdf_example_keeps_the_flange_above_the_tightened_table(tmp_path
     assert bound == pytest.approx(0.3 + 0.01 * 2.665214, abs=1e-4)
     # the exploration comes within 2 mm of the tightened bound, and stays above it
     assert bound <= lowest < bound + 2e-3
+
+
+def test_readme_adapter_example_keeps_the_gripper_above_the_tightened_table(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("panda_gym")
+    (block,) = [b for b in _examples() if "ro.adapt(" in b]
+    lines = [line for line in _run(block, tmp_path, monkeypatch, capsys) if line.startswith("lowest")]
+    lowest = float(re.findall(r"\d+\.\d+", lines[0])[0])
+    assert 0.05 + 0.01 * 2.665214 - 2e-3 <= lowest < 0.2  # above the tightened table, and it went down towards it
