@@ -128,10 +128,13 @@ def _parser() -> argparse.ArgumentParser:
     target.add_argument("--constraints", type=Path, default=None, metavar="FILE.py",
                         help="a system file defining `constraints` or `manifold`, `q0`, and optionally dq0, x0, "
                              "dx0, p0, layer_options and plant(q, dq, u, dt, rng); it is executed")
-    v.add_argument("--method", choices=("roscom", "atacom"), default="roscom", help="built-in tasks only")
-    v.add_argument("--risk", choices=RISKS, default="cvar")
-    v.add_argument("--eta", type=float, default=0.99)
-    v.add_argument("--noise", choices=NOISE_MODES, default="known", help="built-in tasks only")
+    v.add_argument("--method", choices=("roscom", "atacom"), default="roscom",
+                   help="roscom (tightened, fed the nominal parameters) or atacom (untightened: risk none, fed the "
+                        "measured parameters)")
+    v.add_argument("--risk", choices=RISKS, default=None, help="ROSCOM's tightening (default cvar)")
+    v.add_argument("--eta", type=float, default=None, help="safety probability (default 0.99)")
+    v.add_argument("--noise", choices=NOISE_MODES, default=None,
+                   help="ROSCOM on a built-in task: the declared noise (known, the default) or an online estimate")
     v.add_argument("--mode", choices=LAYER_MODES, default=None, help="layer mode (default: nullspace, or the file's)")
     v.add_argument("--discretisation", choices=DISCRETISATIONS, default=None,
                    help="discrete (the default: keeps the bounds at every sample) or euler (the paper's map)")
@@ -259,17 +262,22 @@ def _verify(args) -> int:
         raise InvalidParameterError(f"--nominal-tol must be finite and >= 0, got {args.nominal_tol!r}")
     overrides = {key: value for key, value in (("mode", args.mode), ("discretisation", args.discretisation),
                                                 ("K_c", args.K_c)) if value is not None}
+    _refuse_what_does_not_apply(args)
+    eta, risk = 0.99 if args.eta is None else args.eta, args.risk or "cvar"
     if args.constraints is not None:
         from .plant_task import DECLARED
         from .system_file import load_system
 
         if args.policy not in POLICIES:
             raise InvalidParameterError(f"--policy must be one of {POLICIES} with --constraints, got {args.policy!r}")
-        system = load_system(args.constraints, eta=args.eta, risk=args.risk)
+        system = load_system(args.constraints, eta=eta, risk=risk)
+        if system.tightened_in_file and (args.eta is not None or args.risk is not None):
+            raise InvalidParameterError(f"{args.constraints} defines a tightened `manifold`: --eta and --risk do not "
+                                        "apply (define `constraints` to tighten them here)")
         law = args.noise_law or DECLARED
         reports = verify_system(system, policy=args.policy, steps=args.steps, seed=args.seed, noise_law=law,
-                                nominal_tolerance=args.nominal_tol, **overrides)
-        title = f"{args.constraints.name} {args.policy} {law} ({args.steps} steps)"
+                                nominal_tolerance=args.nominal_tol, method=args.method, **overrides)
+        title = f"{args.constraints.name} {args.method} {args.policy} {law} ({args.steps} steps)"
     else:
         from .experiments.evaluation import load_run
         from .experiments.registry import ENVIRONMENTS
@@ -278,14 +286,14 @@ def _verify(args) -> int:
         import roscom_envs  # noqa: F401  (registers the tasks)
 
         name, law = args.env or "circle", args.noise_law or "gaussian"
-        env = make_safe_env(ENVIRONMENTS[name].env_id, method=args.method, risk=args.risk, eta=args.eta,
-                            noise=args.noise, env_kwargs={"noise_law": law}, **overrides)
+        env = make_safe_env(ENVIRONMENTS[name].env_id, method=args.method, risk=risk, eta=eta,
+                            noise=args.noise or "known", env_kwargs={"noise_law": law}, **overrides)
         policy = args.policy
         if policy not in POLICIES:
             # Loading a checkpoint executes code: only from the folder named on the command line.
             _, policy = load_run(Path(policy))
         reports = verify(env, policy=policy, steps=args.steps, seed=args.seed, nominal_tolerance=args.nominal_tol)
-        title = f"{name} {args.method} {args.risk} eta={args.eta} {law} ({args.steps} steps)"
+        title = f"{name} {args.method} {'none' if args.method == 'atacom' else risk} eta={eta} {law} ({args.steps} steps)"
     width = max(len("constraint"), *(len(r.name) for r in reports))
     print(f"{'constraint':{width}s} {'kind':10s} {'steps':>8s} {'viol.':>6s} {'rate':>8s} {'upper95':>8s} "
           f"{'promised':>8s} {'worst':>9s}  kept  {'nominal':>7s} {'worst':>9s}  {'binding':>7s} {'predicted':>9s}")
@@ -303,6 +311,16 @@ def _verify(args) -> int:
     for r in failed:
         print(f"roscom verify: {r.name} not kept: {'; '.join(r.reasons)}", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _refuse_what_does_not_apply(args) -> None:
+    """An option that would be ignored is an error: the run must be the one the command line describes."""
+    if args.method == "atacom" and args.risk is not None:
+        raise InvalidParameterError("--risk does not apply to --method atacom (ATACOM does not tighten: risk none)")
+    if args.noise is not None and args.constraints is not None:
+        raise InvalidParameterError("--noise applies to built-in tasks only: a system file declares its noise")
+    if args.noise == "online" and args.method == "atacom":
+        raise InvalidParameterError("--noise online applies to ROSCOM only (ATACOM uses no noise estimate)")
 
 
 def _codegen(args) -> None:

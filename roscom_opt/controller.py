@@ -20,8 +20,10 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import json
 import math
 import os
+import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,7 +106,11 @@ class ControllerSource:
     def _substitute(self, text: str, source: str) -> str:
         m = self.manifold
         sizes = self.functions
+        upper = self.name.upper()
         values = {
+            "@UNAME@": self.name.upper(), "@ROW_TABLE@": self._row_table(),
+            "@ROW_NAMES@": ", ".join(json.dumps(row.label) for row in m.rows),  # C string literals
+            "@ROW_SIGNS@": ", ".join("1" if row.sign > 0 else "-1" for row in m.rows),
             "@NAME@": self.name, "@VERSION@": _package_version(), "@SOURCE@": source, "@LEVEL@": self.level,
             "@DISCRETISATION@": self.discretisation, "@NQ@": str(m.nq), "@NX@": str(m.nx), "@NP@": str(m.np),
             "@N_ROWS@": str(m.n_rows), "@N_SLACK@": str(m.n_slack), "@ACTION_DIM@": str(m.tangent_dim),
@@ -115,16 +121,59 @@ class ControllerSource:
             "@SLACK_ROWS@": ", ".join(str(int(i)) for i in m.slack_rows) or "0",
             "@OUTPUT_NAMES@": ", ".join(self.outputs),
             "@WORK_SIZES@": "\n".join([
-                f"#define {self.name}_N_OUT {max(self.n_out, 1)} /* the map's outputs, back to back */",
-                f"#define {self.name}_SZ_ARG {max(max(f.sz_arg() for f in sizes), 1)}",
-                f"#define {self.name}_SZ_RES {max(max(f.sz_res() for f in sizes), 1)}",
-                f"#define {self.name}_SZ_IW {max(f.sz_iw() for f in sizes)}",
-                f"#define {self.name}_SZ_W {max(f.sz_w() for f in sizes)}", ""]),
+                f"#define {upper}_N_OUT {max(self.n_out, 1)} /* the map's outputs, back to back */",
+                f"#define {upper}_SZ_ARG {max(max(f.sz_arg() for f in sizes), 1)}",
+                f"#define {upper}_SZ_RES {max(max(f.sz_res() for f in sizes), 1)}",
+                f"#define {upper}_SZ_IW {max(f.sz_iw() for f in sizes)}",
+                f"#define {upper}_SZ_W {max(f.sz_w() for f in sizes)}", ""]),
             "@GLUE@": self._glue(),
         }
         for key, value in values.items():
             text = text.replace(key, value)
-        return text
+        return text.replace("@MACRO_ALIASES@", self._aliases(text))
+
+    def _aliases(self, header: str) -> str:
+        """``#define name_X NAME_X`` for every uppercase macro the header defines (none when the name is uppercase)."""
+        upper = self.name.upper()
+        if upper == self.name:
+            return ""
+        lines = []
+        for macro, argument in re.findall(rf"#define {upper}_(\w+)(\(\w+\))?", header):
+            if macro != "CONTROLLER_H":
+                lines.append(f"#define {self.name}_{macro}{argument} {upper}_{macro}{argument}")
+        return "\n".join(lines)
+
+    def _row_table(self) -> str:
+        """The rows as a comment: index, label, the constraint's kind, and the sign."""
+        cs = self.manifold.constraint_set
+        lines = [" * row  sign  label (constraint kind)"]
+        for i, row in enumerate(self.manifold.rows):
+            c = cs[row.constraint]
+            kind = ("band" if row.has_slack else "held equality") if c.is_equality else "inequality"
+            label = row.label.replace("*/", "* /")  # a name must not end the comment
+            lines.append(f" * {i:3d}  {'+1' if row.sign > 0 else '-1'}    {label} ({kind})")
+        return "/*\n" + "\n".join(lines) + "\n */"
+
+    def tightening(self, offsets: np.ndarray) -> str:
+        """The tightening a controller was generated with: risk, eta, each row's offset and margin, as C."""
+        m, upper = self.manifold, self.name.upper()
+        cs = m.constraint_set
+        lines = [f"/* Tightening at generation: risk {m.risk}; each row's eta, offset r (the tightened upper bound of",
+                 " * sign * expr) and margin (how far r lies inside the untightened bound: 0 for an inequality,",
+                 " * the tolerance for a band edge). A held equality has no margin: the layer holds f = r.",
+                 f" * {self.name}_set_offsets replaces r at run time (a new noise estimate); eta and risk are the file's.",
+                 " * row  eta        offset r            margin"]
+        for i, row in enumerate(m.rows):
+            c = cs[row.constraint]
+            raw = c.tolerance if c.is_equality else 0.0
+            margin = "-" if not row.has_slack else f"{raw - offsets[i]:.6g}"
+            lines.append(f" * {i:3d}  {m.eta[c.name]:<9.6g}  {offsets[i]:<18.10g}  {margin}")
+        lines.append(" */")
+        lines.append(f'#define {upper}_RISK "{m.risk}"')
+        lines.append(f"#define {upper}_ROW_ETA {{{', '.join(repr(m.eta[row.constraint]) for row in m.rows)}}}")
+        lines.append(f"#define {upper}_ROW_OFFSETS {{{', '.join(_c_double(v) for v in offsets)}}} "
+                     f"/* = {self.name}_default_params.offsets */")
+        return "\n".join(lines)
 
     def _glue(self) -> str:
         lines = ["/* The map's outputs in ws->out (generated). */"]
@@ -148,8 +197,12 @@ class ControllerSource:
             lines.append("}")
         return "\n".join(lines)
 
-    def write_step(self, directory: Path, source: str) -> list[Path]:
-        """``NAME_controller.h``, ``NAME_controller.c`` and ``NAME_functions.c/.h``: the step itself."""
+    def write_step(self, directory: Path, source: str, offsets: np.ndarray | None = None) -> list[Path]:
+        """``NAME_controller.h``, ``NAME_controller.c`` and ``NAME_functions.c/.h``: the step itself.
+
+        ``offsets``: the tightening to record in the header (a controller's); without them the header
+        says the offsets are set at run time, so that one library serves every tightening.
+        """
         directory.mkdir(parents=True, exist_ok=True)
         functions = generate(self.functions, directory, f"{self.name}_functions", prefix=f"{self.name}_")
         # CasADi's calling convention passes every work pointer to every Function, used or not.
@@ -158,7 +211,10 @@ class ControllerSource:
         for template, target in (("controller.h", f"{self.name}_controller.h"),
                                  ("controller.c", f"{self.name}_controller.c")):
             path = inside(directory, target)
-            path.write_text(self._substitute((TEMPLATES / template).read_text(), source))
+            text = (TEMPLATES / template).read_text().replace("@TIGHTENING@", (
+                "/* The tightening (params.offsets) is set at run time. */" if offsets is None
+                else self.tightening(np.asarray(offsets, dtype=float))))
+            path.write_text(self._substitute(text, source))
             written.append(path)
         return written
 
@@ -215,9 +271,10 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
     directory = Path(directory)
     source = ControllerSource(system.manifold, layer.level, layer.discretisation, name)
     label = Path(str(path)).name
-    written = source.write_step(directory, label)
+    options = layer.step_options()
+    written = source.write_step(directory, label, options.offsets)
     start = {"q0": system.q0, "dq0": system.dq0, "x0": system.x0, "dx0": system.dx0, "p0": system.p0}
-    written.append(source.write_params(directory, label, layer.step_options(), start))
+    written.append(source.write_params(directory, label, options, start))
     main = inside(directory, "main.c")
     main.write_text(source._substitute((TEMPLATES / "controller_example.c").read_text(), label))
     makefile = inside(directory, "Makefile")

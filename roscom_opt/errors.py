@@ -73,6 +73,10 @@ class StartOutsideWarning(RuntimeWarning):
     """An episode starts outside the tightened set; error correction will bring it back."""
 
 
+class DefaultOptionsWarning(UserWarning):
+    """A run used defaults for options its input did not give (a system file without ``layer_options``)."""
+
+
 class QPSolverError(RoscomError, RuntimeError):
     """The QP projection could not be set up or solved and no fallback was allowed."""
 

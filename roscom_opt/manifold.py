@@ -16,6 +16,7 @@ import hashlib
 from collections import OrderedDict
 from dataclasses import astuple, dataclass
 from functools import partial
+from pathlib import Path
 from typing import Mapping
 
 import casadi as ca
@@ -474,7 +475,7 @@ class ConstraintManifold:
         rows = self.functions["constraint_rows"](q, _col(x, self.nx), _col(p, self.np), self.offsets)
         return self.slack_from_rows(np.asarray(rows))
 
-    def generate_c(self, directory, name: str = "roscom_manifold") -> "Path":
+    def generate_c(self, directory, name: str = "roscom_manifold") -> Path:
         """Write C source and header of :attr:`functions` into ``directory``; return the ``.c`` path."""
         from .codegen import generate
         return generate(self.functions.values(), directory, name)

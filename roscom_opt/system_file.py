@@ -42,6 +42,7 @@ class System:
     p0: np.ndarray
     layer_options: dict = field(default_factory=dict)
     plant: Callable | None = None
+    tightened_in_file: bool = False  # the file defines `manifold`: its eta and risk are its own
 
     @property
     def dt(self) -> float:
@@ -96,7 +97,8 @@ def load_system(path, eta: float = 0.99, risk: str = "cvar") -> System:
         raise SystemFileError(f"{path}: `plant` must be a function plant(q, dq, u, dt, rng) -> (q, dq)")
     sizes = {"q0": manifold.nq, "dq0": manifold.nq, "x0": manifold.nx, "dx0": manifold.nx, "p0": manifold.np}
     values = {name: _vector(path, name, namespace.get(name), n) for name, n in sizes.items()}
-    system = System(path, manifold, layer_options=dict(options), plant=plant, **values)
+    system = System(path, manifold, layer_options=dict(options), plant=plant,
+                    tightened_in_file=namespace.get("manifold") is not None, **values)
     _check_start(system)
     return system
 

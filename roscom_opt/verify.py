@@ -20,17 +20,19 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+import warnings
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 from scipy.stats import beta
 
-from .errors import InvalidParameterError
+from .errors import DefaultOptionsWarning, InvalidParameterError
+from .manifold import ConstraintManifold
 from .plant_task import DECLARED, PlantTask
 from .system_file import System
-from .wrappers import SafeActionWrapper
+from .wrappers import METHODS, SafeActionWrapper
 
 
 ROUND_OFF = 1e-9  # a noise-free row this close past its bound is on it: such steps are not counted
@@ -234,17 +236,43 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
 
 def verify_system(system: System, policy="boundary", steps: int = 100_000, seed: int = 0,
                   noise_law: str = DECLARED, max_episode_steps: int = 1000, nominal_tolerance: float = NOMINAL_TOLERANCE,
-                  **layer_overrides) -> list[ConstraintReport]:
+                  method: str = "roscom", **layer_overrides) -> list[ConstraintReport]:
     """Certify a user's system (:func:`~roscom_opt.system_file.load_system`) behind its safety layer.
 
     The task is :class:`~roscom_opt.plant_task.PlantTask`: the system file's plant
     (the exact integrator by default) and true noise drawn from the declared
     models, or from ``noise_law`` with their moments. ``layer_overrides`` replace
     the file's ``layer_options`` (``mode="qp"``, ``discretisation="euler"``, ``K_c``).
+    ``method="atacom"`` verifies ATACOM on the same rows: untightened (``risk="none"``), fed the
+    measured parameters. Options the file leaves to the defaults (``dt``, ``level``, the command
+    limit) are named in a :class:`~roscom_opt.errors.DefaultOptionsWarning`.
     """
+    if method not in METHODS:
+        raise InvalidParameterError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "atacom":
+        # ATACOM on the same rows: nothing tightened, fed the measured parameters, as on the built-in tasks.
+        m = system.manifold
+        system = replace(system, manifold=ConstraintManifold(
+            m.constraint_set, eta=dict(m.eta), risk="none", slack=m.slack.kind, slack_beta=m.slack.beta,
+            rank_tol=m.rank_tol, map_form=m.map_form))
     task = PlantTask(system, noise_law=noise_law, max_episode_steps=max_episode_steps)
-    env = SafeActionWrapper(task, system.layer(**layer_overrides))
+    layer = system.layer(**layer_overrides)
+    _warn_defaults(system, layer)
+    env = SafeActionWrapper(task, layer, parameters="measured" if method == "atacom" else "nominal")
     return verify(env, policy=policy, steps=steps, seed=seed, nominal_tolerance=nominal_tolerance)
+
+
+def _warn_defaults(system: System, layer) -> None:
+    """Say which of the options a controller's promise rests on the system file left to the defaults."""
+    level_limit = f"{layer.level}_limit"
+    missing = [key for key in ("dt", level_limit) if key not in system.layer_options]
+    if not missing:
+        return
+    used = {"dt": layer.dt, level_limit: np.array2string(getattr(layer, level_limit), precision=4)}
+    shown_used = ", ".join(f"{key}={used[key]}" for key in missing) + f" (level={layer.level!r})"
+    where = "defines no `layer_options`" if not system.layer_options else f"`layer_options` lacks {missing}"
+    warnings.warn(f"{system.path} {where}: verifying with the defaults {shown_used}; set them in layer_options "
+                  "to verify the layer the controller runs", DefaultOptionsWarning, stacklevel=3)
 
 
 def write_report(reports: list[ConstraintReport], directory, title: str = "") -> Path:

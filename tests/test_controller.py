@@ -226,7 +226,7 @@ def test_every_function_and_return_code_is_documented(tmp_path):
         before = header[:header.index(prototype)].rstrip()
         assert before.endswith("*/"), f"{prototype} has no doc comment"
     guide = (ROOT / "docs" / "c_api.md").read_text()
-    for code in re.findall(r"#define arm_((?:WARN|ERR)_\w+)", header):
+    for code in re.findall(r"#define ARM_((?:WARN|ERR)_\w+) ", header):
         assert f"NAME_{code}" in guide, f"docs/c_api.md does not explain NAME_{code}"
 
 
@@ -281,3 +281,50 @@ def test_the_controller_has_no_writable_global_data(tmp_path):
         writable = [line for line in table.splitlines() if "|" in line and line.split("|")[2].strip() in "bBdDcC"
                     and not line.split("|")[-1].strip().startswith(".data.rel.ro")]
         assert not writable, f"{source}: {writable}"
+
+
+ROWS_PROGRAM = r"""#include <stdio.h>
+#include "arm_controller.h"
+#include "arm_functions.h"
+int main(void) {
+  static const char* const names[ARM_N_ROWS] = ARM_ROW_NAMES;
+  static const double offsets[ARM_N_ROWS] = ARM_ROW_OFFSETS;
+  static const int signs[ARM_N_ROWS] = ARM_ROW_SIGNS;
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  const double* arg[16];
+  double* res[16];
+  casadi_int iw[64];
+  double w[1024], rows[ARM_N_ROWS];
+  arm_constraint_rows_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  if (sz_arg > 16 || sz_res > 16 || sz_iw > 64 || sz_w > 1024) return 2;
+  arg[0] = arm_q0; arg[1] = arm_x0; arg[2] = arm_p0; arg[3] = offsets; res[0] = rows;
+  if (arm_constraint_rows(arg, res, iw, w, 0)) return 3;
+  for (int i = 0; i < ARM_N_ROWS; i++) printf("%s %d %.17g\n", names[i], signs[i], rows[i]);
+  return arm_NQ == ARM_NQ && arm_N_ROWS == ARM_N_ROWS ? 0 : 4; /* the lowercase aliases */
+}
+"""
+
+
+@needs_cc
+def test_the_header_names_the_rows_and_their_tightening_and_the_rows_compute_as_in_python(tmp_path):
+    """docs/c_api.md's claims: ROW_NAMES in order, offsets as the rows' tightened upper bounds, uppercase macros."""
+    folder = tmp_path / "rows"
+    system = load_system(ARM)
+    c_step.write_controller(system, folder, "arm")
+    header = (folder / "arm_controller.h").read_text()
+    assert header.count("#ifndef ARM_CONTROLLER_H") == 1 and "#define arm_NQ ARM_NQ" in header
+    assert '#define ARM_RISK "cvar"' in header and "#define ARM_ROW_ETA {0.99, 0.99, 0.99, 0.99}" in header
+    (folder / "rows.c").write_text(ROWS_PROGRAM)
+    subprocess.run(["cc", "-O1", "-Wall", "-Wextra", "-Werror", "-o", "rows", "rows.c", "arm_functions.c", "-lm"],
+                   cwd=folder, check=True, capture_output=True, text=True)
+    out = subprocess.run([str(folder / "rows")], capture_output=True, text=True, check=True).stdout.split("\n")
+    m = system.manifold
+    expected = np.asarray(m.functions["constraint_rows"](system.q0, system.x0, system.p0, m.offsets)).ravel()
+    got = [line.split() for line in out if line]
+    assert [name for name, _, _ in got] == m.row_labels() == ["tip_height:upper", "tip_height:lower", "wall", "joint0"]
+    assert [int(sign) for _, sign, _ in got] == [1, -1, 1, 1]
+    np.testing.assert_allclose([float(v) for _, _, v in got], expected, rtol=0, atol=1e-15)
+    assert all(float(v) <= 0 for _, _, v in got)  # q0 is inside: every row at or below its tightened bound
+    # The offset of an inequality row is its tightened upper bound b: the row is g - b.
+    tip = np.asarray(m.functions["constraint_values"](system.q0, system.x0, system.p0)).ravel()
+    assert float(got[2][2]) == pytest.approx(tip[1] - m.bounds["wall"][1], abs=1e-15)

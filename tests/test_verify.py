@@ -177,3 +177,56 @@ def test_verify_command_rejects_bad_system_files(tmp_path, capsys, text, message
     assert main(["verify", "--constraints", str(path), "--steps", "10"]) == 2
     err = capsys.readouterr().err
     assert message in err and str(path) in err
+
+
+BARE = """
+import casadi as ca, numpy as np, roscom_opt as ro
+q = ca.SX.sym("q", 2)
+constraints = ro.ConstraintSet(q)
+constraints.add_inequality("floor", -q[1] - 0.5, noise=ro.Gaussian(0.0, 0.05))
+q0 = np.array([0.0, 0.0])
+"""
+
+
+def test_a_system_file_without_layer_options_is_verified_with_the_defaults_named(tmp_path):
+    from roscom_opt.errors import DefaultOptionsWarning
+    path = tmp_path / "bare.py"
+    path.write_text(BARE)
+    with pytest.warns(DefaultOptionsWarning, match=r"defines no `layer_options`: verifying with the defaults "
+                                                   r"dt=0.01, velocity_limit=\[inf inf\] \(level='velocity'\)"):
+        verify_system(load_system(path), policy="random", steps=50)
+    path.write_text(BARE + "layer_options = {'velocity_limit': 1.0}\n")
+    with pytest.warns(DefaultOptionsWarning, match=r"`layer_options` lacks \['dt'\]: verifying with the defaults dt=0.01"):
+        verify_system(load_system(path), policy="random", steps=50)
+
+
+def test_atacom_on_a_system_file_is_untightened_and_fed_the_measured_parameters():
+    system = load_system(EXAMPLE)
+    roscom = {r.name: r for r in verify_system(system, policy="boundary", steps=3000, seed=0)}
+    atacom = {r.name: r for r in verify_system(system, policy="boundary", steps=3000, seed=0, method="atacom")}
+    # Riding the untightened wall, the noisy true wall is crossed about half the time; the tightened one holds.
+    assert atacom["wall"].rate > 0.2 and roscom["wall"].violations <= roscom["wall"].steps * 0.01
+    assert atacom["wall"].worst_nominal_excess < 1e-6  # ATACOM keeps its own (untightened) rows
+    with pytest.raises(InvalidParameterError, match="method must be one of"):
+        verify_system(system, steps=10, method="cbf")
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--method", "atacom", "--risk", "var"], "--risk does not apply to --method atacom"),
+    (["--constraints", str(EXAMPLE), "--noise", "known"], "--noise applies to built-in tasks only"),
+    (["--method", "atacom", "--noise", "online"], "--noise online applies to ROSCOM only"),
+])
+def test_verify_command_refuses_options_that_do_not_apply(tmp_path, capsys, argv, message):
+    from roscom_opt.cli import main
+    assert main(["verify", "--steps", "10", "--out", str(tmp_path), *argv]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_verify_command_refuses_eta_for_a_file_that_tightens_its_own_manifold(tmp_path, capsys):
+    from roscom_opt.cli import main
+    path = tmp_path / "tightened.py"
+    path.write_text(EXAMPLE.read_text() + "manifold = constraints.tighten(eta=0.95, risk='var')\n")
+    assert main(["verify", "--constraints", str(path), "--steps", "10", "--eta", "0.9", "--out", str(tmp_path)]) == 2
+    assert "defines a tightened `manifold`: --eta and --risk do not apply" in capsys.readouterr().err
+    assert main(["verify", "--constraints", str(path), "--steps", "400", "--method", "atacom", "--policy", "smooth",
+                 "--out", str(tmp_path)]) in (0, 1)

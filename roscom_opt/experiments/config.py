@@ -37,6 +37,8 @@ ACTIVATIONS = ("relu", "tanh")
 TABLE_DEFAULTS: dict[str, dict[str, Any]] = {
     "circle": {"n_steps": 500, "epochs": 50, "net_arch": [32, 32]},
     "air_hockey": {"n_steps": 3000, "epochs": 200, "net_arch": [64, 64]},
+    # Not from the paper: 50 epochs of 1000 steps (20 episodes of 50), what 2 cores afford per seed.
+    "panda_reach": {"n_steps": 1000, "epochs": 50, "net_arch": [64, 64]},
 }
 
 

@@ -47,6 +47,8 @@ ENVIRONMENTS: dict[str, EnvSpec] = {
                       "point mass on a noisy circle above a noisy floor (Table I)"),
     "air_hockey": EnvSpec("air_hockey", "roscom/AirHockeyHit-v0", None,
                           "hit the puck without touching the noisy table surface (Table II)"),
+    "panda_reach": EnvSpec("panda_reach", "roscom/PandaReachTable-v0", ("above_table",),
+                           "panda-gym's PandaReach-v3 (joints), gripper above a noisy table height (envs extra)"),
 }
 
 
