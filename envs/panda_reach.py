@@ -46,7 +46,9 @@ def make_panda_reach(clearance: float = 0.05, noise_std: float = 0.01, joint_ran
     joint inside ``joint_range`` of its range."""
     import panda_gym  # noqa: F401  (registers PandaReach-v3)
 
-    env = gym.wrappers.FlattenObservation(gym.make("PandaReach-v3", control_type="joints", render_mode=render_mode))
+    # panda-gym takes no render_mode=None: its own default (rgb_array, drawn only when asked) stands in.
+    options = {} if render_mode is None else {"render_mode": render_mode}
+    env = gym.wrappers.FlattenObservation(gym.make("PandaReach-v3", control_type="joints", **options))
     arm = ro.UrdfChain.from_urdf(f"{pybullet_data.getDataPath()}/franka_panda/panda.urdf",
                                  base_link="panda_link0", tip_link="panda_grasptarget")
     q = ca.SX.sym("q", 7)

@@ -315,8 +315,9 @@ def test_the_header_names_the_rows_and_their_tightening_and_the_rows_compute_as_
     assert header.count("#ifndef ARM_CONTROLLER_H") == 1 and "#define arm_NQ ARM_NQ" in header
     assert '#define ARM_RISK "cvar"' in header and "#define ARM_ROW_ETA {0.99, 0.99, 0.99, 0.99}" in header
     (folder / "rows.c").write_text(ROWS_PROGRAM)
-    subprocess.run(["cc", "-O1", "-Wall", "-Wextra", "-Werror", "-o", "rows", "rows.c", "arm_functions.c", "-lm"],
-                   cwd=folder, check=True, capture_output=True, text=True)
+    sources = ["rows.c", "arm_functions.c", "arm_params.c", "arm_controller.c"]
+    subprocess.run(["cc", "-O1", "-Wall", "-Wextra", "-Werror", "-o", "rows", *sources, "-lm"], cwd=folder, check=True,
+                   capture_output=True, text=True)
     out = subprocess.run([str(folder / "rows")], capture_output=True, text=True, check=True).stdout.split("\n")
     m = system.manifold
     expected = np.asarray(m.functions["constraint_rows"](system.q0, system.x0, system.p0, m.offsets)).ravel()

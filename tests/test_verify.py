@@ -204,9 +204,10 @@ def test_atacom_on_a_system_file_is_untightened_and_fed_the_measured_parameters(
     system = load_system(EXAMPLE)
     roscom = {r.name: r for r in verify_system(system, policy="boundary", steps=3000, seed=0)}
     atacom = {r.name: r for r in verify_system(system, policy="boundary", steps=3000, seed=0, method="atacom")}
-    # Riding the untightened wall, the noisy true wall is crossed about half the time; the tightened one holds.
-    assert atacom["wall"].rate > 0.2 and roscom["wall"].violations <= roscom["wall"].steps * 0.01
-    assert atacom["wall"].worst_nominal_excess < 1e-6  # ATACOM keeps its own (untightened) rows
+    # The worst-case policy rides the height band: at its untightened edge the noisy true band is left
+    # about half the time (46% here); the tightened band keeps its promise (0.2% against 1%).
+    assert atacom["tip_height"].rate > 0.3 and roscom["tip_height"].rate <= 0.01
+    assert atacom["tip_height"].worst_nominal_excess < 1e-6  # ATACOM keeps its own (untightened) rows
     with pytest.raises(InvalidParameterError, match="method must be one of"):
         verify_system(system, steps=10, method="cbf")
 

@@ -7,7 +7,6 @@ progress bar, timeout bootstrapping of rewards) runs unchanged. Cost values are
 evaluated in one batch once the rollout is complete: neither the policy nor the
 cost critic changes during it.
 """
-from __future__ import annotations
 
 from collections import deque
 from collections.abc import Generator, Sequence
@@ -39,6 +38,8 @@ def generalized_advantage(signal: np.ndarray, values: np.ndarray, episode_starts
     return advantages
 
 
+# This module's annotations are evaluated when defined (no `from __future__ import annotations`): a
+# NamedTuple's string annotations do not resolve outside the module, and the API reference resolves them.
 class CostRolloutBufferSamples(NamedTuple):
     observations: th.Tensor
     actions: th.Tensor
