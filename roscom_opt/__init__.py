@@ -1,7 +1,6 @@
 """roscom_opt: safe reinforcement learning on stochastic constraint manifolds (ROSCOM)."""
 from . import errors, risk
 from .adapter import adapt
-from .actuator import Actuator, Delay, FirstOrderLag, fit_actuator
 from .constraints import Constraint, ConstraintSet
 from .kinematics import UrdfChain, UrdfTree
 from .manifold import ConstraintManifold
@@ -12,7 +11,7 @@ from .version import __version__
 from .wrappers import SafeActionWrapper, make_safe_env
 
 __all__ = [
-    "Actuator", "Constraint", "ConstraintSet", "ConstraintManifold", "Delay", "FirstOrderLag", "Gaussian",
-    "NoiseModel", "OnlineGaussian", "SafeActionWrapper", "SafetyLayer", "Samples", "UrdfChain", "UrdfTree", "adapt",
-    "errors", "fit_actuator", "make_safe_env", "mujoco_inverse_dynamics", "pybullet_inverse_dynamics", "risk",
+    "Constraint", "ConstraintSet", "ConstraintManifold", "Gaussian", "NoiseModel", "OnlineGaussian",
+    "SafeActionWrapper", "SafetyLayer", "Samples", "UrdfChain", "UrdfTree", "adapt", "errors", "make_safe_env",
+    "mujoco_inverse_dynamics", "pybullet_inverse_dynamics", "risk",
 ]
