@@ -41,6 +41,13 @@ KERNEL_UNROLLED_MAX = 4000
 # The polar kernel's own limit: the 7-joint arm's is 4900 multiply-adds, most of its map's
 # arithmetic, which MX products run slower than straight-line code.
 POLAR_UNROLLED_MAX = 5000
+# Rows per joint above which the pseudo-inverse takes the low-rank form (``lowrank``).
+LOWRANK_ROWS_PER_JOINT = 3
+
+
+def thresholds() -> tuple[int, ...]:
+    """The size limits that choose this module's code; a built map's cache key must hold them."""
+    return STEP_UNROLLED_MAX, KERNEL_UNROLLED_MAX, POLAR_UNROLLED_MAX, LOWRANK_ROWS_PER_JOINT
 
 
 def _step_type(multiply_adds: int):
@@ -223,9 +230,6 @@ def _project(key: tuple, k: int) -> ca.Function:
     X = cholesky_solve_sym(_unpacked(L), JN) if T is ca.SX else cholesky_solve(L, JN)
     return ca.Function(f"project_{m}_{k}", [J, L, N_prev], [N_prev - ca.mtimes(J.T, X)], ["J", "L", "N_prev"], ["X"])
 
-
-# Rows per joint above which the pseudo-inverse takes the low-rank form (``lowrank``).
-LOWRANK_ROWS_PER_JOINT = 3
 
 
 def lowrank(m: int, n: int) -> bool:

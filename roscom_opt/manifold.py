@@ -232,7 +232,7 @@ class ConstraintManifold:
         parts = [(name, _key_part(name, value)) for name, value in sorted(vars(self).items())
                  if name not in NUMBERS_ONLY]
         parts.append(("thresholds", AUTO_UNROLLED_MAX, JACOBIAN_UNROLLED_MAX, POLAR_ITERATIONS,
-                      self.resolved_map_form))
+                      compact.thresholds(), self.resolved_map_form))
         return hashlib.sha256(repr(parts).encode()).hexdigest()
 
     def _build(self) -> dict[str, ca.Function]:

@@ -286,6 +286,17 @@ def test_a_different_system_never_gets_anothers_maps(change):
         assert not np.allclose(_map_values(base, q), _map_values(other, q))
 
 
+@pytest.mark.parametrize("limit", ["STEP_UNROLLED_MAX", "KERNEL_UNROLLED_MAX", "POLAR_UNROLLED_MAX",
+                                   "LOWRANK_ROWS_PER_JOINT"])
+def test_the_compact_forms_size_limits_are_keyed(limit, monkeypatch):
+    """A limit that picks the compact form's code changes the Functions, so it must change the key."""
+    from roscom_opt import compact
+    m = _floor_set().tighten(0.99, "cvar", map_form="compact")
+    key = m.build_key()
+    monkeypatch.setattr(compact, limit, getattr(compact, limit) + 1)
+    assert m.build_key() != key
+
+
 def test_an_attribute_the_key_does_not_know_is_refused():
     m = _floor_set().tighten(0.99, "cvar")
     m.kernel_options = {"threads": 2}  # a new build input must be keyed, not ignored

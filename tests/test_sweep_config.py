@@ -42,7 +42,8 @@ def test_bad_config_via_the_cli_exits_2(tmp_path, capsys):
 
 
 def test_the_shipped_configs_are_valid():
-    shipped = {p.name: load_sweep(p) for p in sorted((ROOT / "configs").glob("*.toml"))}
+    # protocol.toml is the pre-registration, not a sweep (tests/test_protocol.py checks it).
+    shipped = {p.name: load_sweep(p) for p in sorted((ROOT / "configs").glob("*.toml")) if p.name != "protocol.toml"}
     assert {"circle_atacom.toml", "circle_cmdp.toml", "air_hockey.toml", "smoke.toml"} <= set(shipped)
     assert shipped["circle_cmdp.toml"].comparisons == [["roscom-ppo", "cpo", "pcpo"]]
     hockey = {r.label: r.config["cost_limit"] for r in shipped["air_hockey.toml"].runs}
