@@ -125,6 +125,7 @@ def map_inputs(m, q0, fn, seed=0):
     J = np.array(m.functions["manifold_jacobian"](q0, s, np.zeros(m.nx), np.zeros(m.np), m.offsets)[0])
     values = {"q": q0, "s": s, "r": m.offsets, "N_prev": null_space_svd(J, m.tangent_dim).ravel(order="F"),
               "alpha": rng.uniform(-1, 1, m.tangent_dim), "K_c": [1.0], "v_max": np.full(m.nq, V_MAX),
+              "v_lo": np.full(m.nq, -V_MAX), "v_hi": np.full(m.nq, V_MAX),
               "dt": [DT], "predicted_prev": np.zeros(m.n_rows)}
     return {fn.name_in(i): np.ascontiguousarray(values.get(fn.name_in(i), np.zeros(fn.nnz_in(i))), dtype=float)
             for i in range(fn.n_in())}

@@ -40,15 +40,15 @@ TEMPLATES = Path(__file__).with_name("templates")
 _INPUTS = {"q": "ws->q", "s": "ws->s", "x": "ws->x", "p": "ws->p", "r": "ws->r", "dx": "ws->dx", "dq": "ws->dq",
            "N_prev": "ws->N_prev", "alpha": "ws->alpha", "K_c": "&ws->params.K_c", "K_v": "&ws->params.K_v",
            "v_max": "ws->params.velocity_limit", "a_max": "ws->params.acceleration_limit", "dt": "&ws->params.dt",
-           "psi_prev": "ws->psi_prev", "predicted_prev": "ws->predicted_prev"}
+           "psi_prev": "ws->psi_prev", "predicted_prev": "ws->predicted_prev", "v_lo": "ws->v_lo", "v_hi": "ws->v_hi"}
 # Return codes (templates/controller.h).
 WARN_BASIS_RESET, WARN_RANK_DEFICIENT, WARN_BOX_BINDING, WARN_CASCADE_RESTART, WARN_START_OUTSIDE = 1, 2, 4, 8, 16
-WARN_ACTION_CLIPPED, WARN_TRACKING_CAPPED, WARN_INFEASIBLE = 32, 64, 128
+WARN_ACTION_CLIPPED, WARN_TRACKING_CAPPED, WARN_INFEASIBLE, WARN_PLANT_MISMATCH = 32, 64, 128, 256
 ERR_NULL_ARGUMENT, ERR_NOT_INITIALISED, ERR_NONFINITE_INPUT, ERR_NONFINITE_OUTPUT, ERR_BASIS, ERR_EVALUATION, \
     ERR_PARAMETER, ERR_ACTION_RANGE, ERR_INFEASIBLE = -1, -2, -3, -4, -5, -6, -7, -8, -9
 ARGUMENTS = {1: "alpha", 2: "q", 3: "dq", 4: "x", 5: "dx", 6: "p", 7: "u", 8: "r", 9: "workspace", 10: "params"}
 PARAMETERS = {1: "dt", 2: "K_c", 3: "K_v", 4: "velocity_limit", 5: "acceleration_limit", 6: "action_scale",
-              7: "offsets", 8: "tracking"}
+              7: "offsets", 8: "tracking", 9: "actuator", 10: "mismatch_tolerance/mismatch_steps"}
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,10 @@ class StepOptions:
     tracking_kappa: np.ndarray
     tracking_sigma: np.ndarray
     tracking_cap: np.ndarray
+    actuator_rate: np.ndarray  # per joint, 1 for none; the delay is compiled in (ControllerSource)
+    actuator_delay: int
+    mismatch_tolerance: float
+    mismatch_steps: int
     strict_actions: bool = False
     strict: bool = False
 
@@ -75,8 +79,9 @@ class StepOptions:
 class ControllerSource:
     """The C of one manifold's controller at one level and discretisation (null-space mode)."""
 
-    def __init__(self, manifold, level: str, discretisation: str, name: str):
+    def __init__(self, manifold, level: str, discretisation: str, name: str, delay: int = 0):
         self.manifold, self.level, self.discretisation = manifold, level, discretisation
+        self.delay = int(delay)  # the declared actuator's: the pending commands' array is sized by it
         self.name = check_name(name)
         discrete = discretisation == "discrete"
         self.cascade = discrete and level == "acceleration"
@@ -115,7 +120,7 @@ class ControllerSource:
             "@DISCRETISATION@": self.discretisation, "@NQ@": str(m.nq), "@NX@": str(m.nx), "@NP@": str(m.np),
             "@N_ROWS@": str(m.n_rows), "@N_SLACK@": str(m.n_slack), "@ACTION_DIM@": str(m.tangent_dim),
             "@ACCELERATION@": str(int(self.level == "acceleration")),
-            "@DISCRETE@": str(int(self.discretisation == "discrete")),
+            "@DISCRETE@": str(int(self.discretisation == "discrete")), "@DELAY@": str(self.delay),
             "@RANK_TOL@": _c_double(m.rank_tol), "@SLACK_EXP@": str(int(m.slack.kind == "exp")),
             "@SLACK_BETA@": _c_double(m.slack.beta),
             "@SLACK_ROWS@": ", ".join(str(int(i)) for i in m.slack_rows) or "0",
@@ -239,7 +244,10 @@ class ControllerSource:
             f"  .tracking_kappa = {array(options.tracking_kappa, m.n_rows)}",
             f"  .tracking_sigma = {array(options.tracking_sigma, m.n_rows)}",
             f"  .tracking_cap = {array(options.tracking_cap, m.n_rows)}",
-            f"  .strict_actions = {int(options.strict_actions)}", f"  .strict = {int(options.strict)}"])
+            f"  .strict_actions = {int(options.strict_actions)}", f"  .strict = {int(options.strict)}",
+            f"  .actuator_rate = {array(options.actuator_rate, m.nq)}",
+            f"  .mismatch_tolerance = {_c_double(options.mismatch_tolerance)}",
+            f"  .mismatch_steps = {int(options.mismatch_steps)}"])
         text = self._substitute((TEMPLATES / "controller_params.c").read_text(), source)
         text = text.replace("@PARAMS@", params)
         for key, n in (("q0", m.nq), ("dq0", m.nq), ("x0", m.nx), ("dx0", m.nx), ("p0", m.np)):
@@ -269,7 +277,8 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
     layer = system.layer(compiled=False)  # checks every option, names a bad level or limit
     layer.reset(system.q0, system.dq0, system.x0, system.p0, system.dx0)  # the tracking cap at the start
     directory = Path(directory)
-    source = ControllerSource(system.manifold, layer.level, layer.discretisation, name)
+    options = layer.step_options()
+    source = ControllerSource(system.manifold, layer.level, layer.discretisation, name, options.actuator_delay)
     label = Path(str(path)).name
     options = layer.step_options()
     written = source.write_step(directory, label, options.offsets)
@@ -293,11 +302,13 @@ def _structs(nq: int, action_dim: int, n_rows: int):
                     ("offsets", d * max(n_rows, 1)), ("tracking", ctypes.c_int),
                     ("tracking_min_samples", ctypes.c_long), ("tracking_refresh", ctypes.c_long),
                     ("tracking_kappa", d * max(n_rows, 1)), ("tracking_sigma", d * max(n_rows, 1)),
-                    ("tracking_cap", d * max(n_rows, 1)), ("strict_actions", ctypes.c_int), ("strict", ctypes.c_int)]
+                    ("tracking_cap", d * max(n_rows, 1)), ("strict_actions", ctypes.c_int), ("strict", ctypes.c_int),
+                    ("actuator_rate", d * max(nq, 1)), ("mismatch_tolerance", d), ("mismatch_steps", ctypes.c_long)]
 
     class Diagnostics(ctypes.Structure):
         _fields_ = [("steps", ctypes.c_long), ("basis_resets", ctypes.c_long), ("cascade_restarts", ctypes.c_long),
-                    ("smallest_pivot", d), ("predicted_excess", d), ("tracking_margin", d), ("start_violation", d),
+                    ("plant_mismatches", ctypes.c_long), ("smallest_pivot", d), ("predicted_excess", d),
+                    ("tracking_margin", d), ("start_violation", d),
                     ("actions_clipped", ctypes.c_long), ("infeasible_steps", ctypes.c_long),
                     ("tracking_capped", ctypes.c_int), ("rank_deficient", ctypes.c_int), ("bad_argument", ctypes.c_int),
                     ("status", ctypes.c_int)]
@@ -315,7 +326,7 @@ class CompiledStep:
     NAME = "roscom_layer"
 
     def __init__(self, manifold, level: str, discretisation: str, options: StepOptions, directory=None):
-        source = ControllerSource(manifold, level, discretisation, self.NAME)
+        source = ControllerSource(manifold, level, discretisation, self.NAME, options.actuator_delay)
         library = _compile(source, directory)
         self._lib = lib = ctypes.CDLL(str(library))
         prefix = self.NAME
@@ -362,13 +373,14 @@ class CompiledStep:
         for field, values in (("velocity_limit", o.velocity_limit), ("acceleration_limit", o.acceleration_limit),
                               ("action_scale", o.action_scale), ("offsets", o.offsets),
                               ("tracking_kappa", o.tracking_kappa), ("tracking_sigma", o.tracking_sigma),
-                              ("tracking_cap", o.tracking_cap)):
+                              ("tracking_cap", o.tracking_cap), ("actuator_rate", o.actuator_rate)):
             target = getattr(p, field)
             for i, v in enumerate(np.asarray(values, dtype=float).reshape(-1)):
                 target[i] = v
         p.tracking, p.tracking_min_samples, p.tracking_refresh = int(o.tracking), o.tracking_min_samples, \
             o.tracking_refresh
         p.strict_actions, p.strict = int(o.strict_actions), int(o.strict)
+        p.mismatch_tolerance, p.mismatch_steps = o.mismatch_tolerance, o.mismatch_steps
 
     def reset(self, q, dq, x, dx, p) -> int:
         return self._reset(self.address, q, dq, x, dx, p)

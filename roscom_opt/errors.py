@@ -77,6 +77,10 @@ class DefaultOptionsWarning(UserWarning):
     """A run used defaults for options its input did not give (a system file without ``layer_options``)."""
 
 
+class PlantMismatchWarning(RuntimeWarning):
+    """The measured state departs from the map's prediction by more than the declared plant explains."""
+
+
 class QPSolverError(RoscomError, RuntimeError):
     """The QP projection could not be set up or solved and no fallback was allowed."""
 

@@ -20,9 +20,10 @@ import warnings
 import casadi as ca
 import numpy as np
 
+from .actuator import Actuator, ActuatorState
 from .errors import (ActionError, CodegenError, CompilerNotFoundError, EmptySetError, InfeasibleError,
-                     InfeasibleWarning, InvalidParameterError, QPSolverError, StartOutsideError, StartOutsideWarning,
-                     StateError, shown)
+                     InfeasibleWarning, InvalidParameterError, PlantMismatchWarning, QPSolverError, StartOutsideError,
+                     StartOutsideWarning, StateError, shown)
 from . import controller as c_step
 from .discrete import DISCRETISATIONS
 from .feasibility import local_search, phase1
@@ -45,6 +46,10 @@ NONFINITE_WHY = (": a row or its gradient is undefined or overflows there (refus
 BOX_TOLERANCE = 1e-9  # a predicted excess past this is the box binding (templates/controller.c)
 INFEASIBLE_STEPS = 10  # rank-deficient steps missing their targets in a row: the set is empty here
 TRACKING_CAP_SHARE = 0.5  # the default tracking cap: this share of the set's depth (roscom_opt.tracking)
+# A plant that the declared model (exact integrator and actuator) explains leaves innovations of
+# round-off; one that departs from it by more than this, on this many steps in a row, is reported.
+MISMATCH_TOLERANCE = 1e-6
+MISMATCH_STEPS = 3
 
 
 def _stage(value, target: np.ndarray, name: str) -> None:
@@ -105,6 +110,14 @@ class SafetyLayer:
         in a row mean that the tightened set is empty where the robot is: the layer warns
         (:class:`InfeasibleWarning`, once an episode; C: ``WARN_INFEASIBLE``) and goes on commanding its
         least-squares compromise, or with ``strict=True`` raises :class:`InfeasibleError`.
+    actuator: how the plant executes a command (:mod:`roscom_opt.actuator`): ``FirstOrderLag(rate)``
+        (velocity level), ``Delay(steps)``, or both added. The discrete map predicts through it, and the
+        returned command is what to send; at the velocity level ``dq``, where given, is the velocity
+        the joints apply now (the lag's state). Needs the discrete map and null-space mode.
+    mismatch_tolerance, mismatch_steps: a plant whose rows miss the map's prediction by more than
+        ``mismatch_tolerance`` on ``mismatch_steps`` consecutive steps is not the declared one: the layer
+        warns :class:`~roscom_opt.errors.PlantMismatchWarning` once per episode and counts the steps in
+        ``diagnostics["plant_mismatches"]`` (discrete map only).
     qp_solver, qp_gamma, qp_fallback: QP mode backend, inequality decay rate, and what a failed
         solve returns: the null-space command, a stop, or a :class:`QPSolverError`. The default
         backend is DAQP (persistent, warm-started): on the 7-joint arm's QPs it was 5.2x faster
@@ -120,7 +133,8 @@ class SafetyLayer:
                  action_scale=None, compiled="auto", qp_solver: str = "daqp", qp_gamma: float | None = None,
                  qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9, discretisation: str = "discrete",
                  tracking_margin: bool | None = None, tracking_cap=None, strict_actions: bool = False,
-                 strict: bool = False):
+                 strict: bool = False, actuator: Actuator | None = None,
+                 mismatch_tolerance: float = MISMATCH_TOLERANCE, mismatch_steps: int = MISMATCH_STEPS):
         # A copy (pickle, deepcopy) is this constructor called again, then the carried state put back.
         self._arguments = {k: v for k, v in locals().items() if k not in ("self", "manifold", "__class__")}
         if not isinstance(manifold, ConstraintManifold):
@@ -144,6 +158,23 @@ class SafetyLayer:
             else None
         self.dt = float(dt)
         m = manifold
+        if actuator is not None and not isinstance(actuator, Actuator):
+            raise InvalidParameterError(f"actuator must be a roscom_opt FirstOrderLag, Delay or their sum, got "
+                                        f"{type(actuator).__name__}")
+        if actuator is not None and not self._discrete:
+            raise InvalidParameterError(f"actuator={actuator!r} needs discretisation='discrete' (the map predicts "
+                                        "through it)")
+        if actuator is not None and mode == "qp":
+            raise InvalidParameterError(f"actuator={actuator!r}: mode='qp' does not project through an actuator "
+                                        "(its rows are the current state's); use mode='nullspace'")
+        self.actuator = actuator
+        self._actuator = ActuatorState(actuator, level, m.nq, self.dt) if actuator is not None else None
+        if not (np.isfinite(mismatch_tolerance) and mismatch_tolerance > 0):
+            raise InvalidParameterError(f"mismatch_tolerance must be finite and > 0, got {shown(mismatch_tolerance)}")
+        if isinstance(mismatch_steps, bool) or int(mismatch_steps) != mismatch_steps or mismatch_steps < 1:
+            raise InvalidParameterError(f"mismatch_steps must be an integer >= 1, got {shown(mismatch_steps)}")
+        self.mismatch_tolerance, self.mismatch_steps = float(mismatch_tolerance), int(mismatch_steps)
+        self._mismatch_run, self._mismatch_warned = 0, False
         self.nq, self.action_dim = m.nq, m.tangent_dim
         self.velocity_limit = _limit(velocity_limit, m.nq, "velocity_limit")
         self.acceleration_limit = _limit(acceleration_limit, m.nq, "acceleration_limit")
@@ -166,7 +197,7 @@ class SafetyLayer:
         self._diagnostics = {"rank_deficient": False, "smallest_pivot": np.inf, "basis_resets": 0,
                              "qp_status": None, "qp_fallbacks": 0, "steps": 0, "predicted_excess": 0.0,
                              "tracking_margin": 0.0, "cascade_restarts": 0, "actions_clipped": 0,
-                             "infeasible_steps": 0, "tracking_capped": False}
+                             "infeasible_steps": 0, "tracking_capped": False, "plant_mismatches": 0}
         # Both modes run the compiled step (QP mode projects its command afterwards, from the rows the
         # step leaves in the workspace): one library, cached by its sources, whatever the mode.
         self._c = self._compile_step(compiled) if compiled is not False else None
@@ -214,6 +245,9 @@ class SafetyLayer:
             tracking_refresh=t.refresh if t else REFRESH,
             tracking_kappa=kappa, tracking_sigma=sigma,
             tracking_cap=t.cap.copy() if t is not None else np.full(m.n_rows, np.inf),
+            actuator_rate=self._actuator.rate.copy() if self._actuator is not None else np.ones(m.nq),
+            actuator_delay=self.actuator.delay if self.actuator is not None else 0,
+            mismatch_tolerance=self.mismatch_tolerance, mismatch_steps=self.mismatch_steps,
             strict_actions=self.strict_actions, strict=self.strict)
 
     def _compiled(self, build, compiled):
@@ -269,7 +303,8 @@ class SafetyLayer:
         # with one copy (``_carry``): state, slack, basis, cascade memory, offsets, prediction, tracking.
         sizes = {"q": m.nq, "dq": m.nq, "x": m.nx, "dx": m.nx, "p": m.np, "alpha": k, "s": m.n_slack,
                  "N_prev": nz * k, "psi_prev": m.n_rows, "r": m.n_rows, "offsets": m.n_rows, "predicted": m.n_rows,
-                 "sums": 2 * m.n_rows, "margin": m.n_rows, "cap": m.n_rows}
+                 "sums": 2 * m.n_rows, "margin": m.n_rows, "cap": m.n_rows,
+                 "pending": self._actuator.pending.size if self._actuator else 0, "lag_velocity": m.nq}
         self._carried = np.zeros(sum(sizes.values()))
         self._saved = np.zeros_like(self._carried)
         views, start = {}, 0
@@ -279,6 +314,10 @@ class SafetyLayer:
         self._q, self._dq, self._x, self._dx, self._p = (views[n] for n in ("q", "dq", "x", "dx", "p"))
         self._alpha, self._s, self._N_prev, self._psi_prev = (views[n] for n in ("alpha", "s", "N_prev", "psi_prev"))
         self._N_view = self._N_prev.reshape(k, nz).T  # column-major, as CasADi stores it
+        if self._actuator is not None:
+            self._actuator.share(views["pending"], views["lag_velocity"])
+        self._v_lo, self._v_hi = -self.velocity_limit, self.velocity_limit.copy()  # the applied velocity's box
+        self._measured = (np.zeros(m.nq), np.zeros(m.nq), np.zeros(m.nx))  # the state before an actuator's prediction
         # The offsets the Functions see: the manifold's (which re-tightening updates in place), less the
         # tracking margin; with the raw row values predicted for the next sample and measured at it.
         self._r, self._offsets = views["r"], views["offsets"]
@@ -293,6 +332,7 @@ class SafetyLayer:
                   "N_prev": self._N_prev, "alpha": self._alpha, "K_c": np.array([self.K_c]),
                   "K_v": np.array([self.K_v]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
                   "dt": np.array([self.dt]), "dq": self._dq, "psi_prev": self._psi_prev,
+                  "v_lo": self._v_lo, "v_hi": self._v_hi,
                   "predicted_prev": self._predicted}
         self._map = BoundFunction(self._functions[self._map_name], inputs)
         self._jac = BoundFunction(self._functions["manifold_jacobian"], inputs)
@@ -321,7 +361,7 @@ class SafetyLayer:
                 smallest_pivot=c.smallest_pivot, rank_deficient=bool(c.rank_deficient),
                 predicted_excess=c.predicted_excess, tracking_margin=c.tracking_margin,
                 actions_clipped=c.actions_clipped, infeasible_steps=c.infeasible_steps,
-                tracking_capped=bool(c.tracking_capped))
+                tracking_capped=bool(c.tracking_capped), plant_mismatches=c.plant_mismatches)
             if self._ready:
                 self._diagnostics["start_violation"] = c.start_violation
         return self._diagnostics
@@ -381,9 +421,14 @@ class SafetyLayer:
         self._warned_infeasible = False
         if self._c is not None:
             self._diagnostics.update(qp_fallbacks=0, qp_status=None)
+            self._mismatch_warned = False
             self._ready = True
             return
         self._alpha[:] = 0.0
+        self._mismatch_run, self._mismatch_warned = 0, False
+        if self._actuator is not None:
+            self._actuator.reset(dq0)
+            self._predict_through_actuator(dq0 is not None)
         self._start_from_state()
         self._jac.trigger()
         J_z = self._jac.out["J_z"].reshape(m.nz, m.n_rows).T
@@ -392,7 +437,10 @@ class SafetyLayer:
         self._N_view[...] = procrustes_align(null_space_svd(J_z, self.action_dim), np.eye(m.nz, self.action_dim))
         self.diagnostics.update(rank_deficient=False, basis_resets=0, qp_fallbacks=0, steps=0, qp_status=None,
                                 predicted_excess=0.0, cascade_restarts=0, actions_clipped=0, infeasible_steps=0,
+                                plant_mismatches=0,
                                 start_violation=float(max(0.0, positions[m.slack_rows].max(initial=0.0))))
+        if self._actuator is not None:
+            self._restore_measured()
         self._ready = True
 
     def _set_tracking_cap(self) -> None:
@@ -423,6 +471,20 @@ class SafetyLayer:
                 self._tracking.restore(count, capped)
         self._diagnostics.clear()
         self._diagnostics.update(diagnostics)
+
+    def _predict_through_actuator(self, measured_dq: bool) -> None:
+        """The map's state becomes the one at which the next command acts; its box, the applied velocity's."""
+        for kept, value in zip(self._measured, (self._q, self._dq, self._x)):
+            kept[:] = value
+        a = self._actuator
+        a.predict(self._q, self._dq, self._x, self._dx, measured_dq)
+        if self.level == "velocity":
+            np.subtract(a.hold, a.rate * self.velocity_limit, out=self._v_lo)
+            np.add(a.hold, a.rate * self.velocity_limit, out=self._v_hi)
+
+    def _restore_measured(self) -> None:
+        for value, kept in zip((self._q, self._dq, self._x), self._measured):
+            value[:] = kept
 
     # ----- per step ---------------------------------------------------------
     def command(self, alpha, q, dq=None, x=None, dx=None, p=None) -> np.ndarray:
@@ -470,6 +532,8 @@ class SafetyLayer:
             self._new_offsets()
         self._copy_state(q, dq, x, dx, p)
         self._update_offsets()
+        if self._actuator is not None:
+            self._predict_through_actuator(dq is not None)
         self._map.trigger()
         out = self._map.out
         if out["basis_defect"][0] > BASIS_TOLERANCE:
@@ -501,8 +565,11 @@ class SafetyLayer:
             command = self._project(command)
         # The projection moved the command; the rows it reaches move with it, to first order.
         moved = self._J_q @ (command - u[:self.nq]) if self._qp is not None else None
-        if self._tracking is not None:
-            if self._has_prediction and self._tracking.accumulate(out["innovation_moments"]):
+        if self._discrete:
+            if self._has_prediction:
+                self._check_mismatch(out["innovation_moments"][:self.manifold.n_rows])
+            if self._tracking is not None and self._has_prediction and \
+                    self._tracking.accumulate(out["innovation_moments"]):
                 d["tracking_margin"] = float(self._tracking.margin.max(initial=0.0))
                 d["tracking_capped"] = self._tracking.capped
             self._predicted[:] = out["predicted"]
@@ -517,6 +584,9 @@ class SafetyLayer:
             self._psi_prev[:] = out["psi"]
             if moved is not None:
                 self._psi_prev += 0.5 * self.dt * moved
+        if self._actuator is not None:
+            command = self._actuator.command(command)
+            self._restore_measured()
         return command
 
     def _infeasible(self) -> None:
@@ -531,6 +601,30 @@ class SafetyLayer:
         return (f"safety layer: the tightened set is empty at q={shown(self._q)}: rows in conflict (rank lost) have "
                 f"missed their sampled targets for {INFEASIBLE_STEPS} steps in a row; "
                 f"ConstraintManifold.check_feasible() names the rows that contradict each other")
+
+    def _check_mismatch(self, innovation: np.ndarray) -> None:
+        """Count a step whose rows missed the prediction, after ``mismatch_steps`` such steps in a row; warn once."""
+        worst = float(np.abs(innovation).max(initial=0.0))
+        self._mismatch_run = self._mismatch_run + 1 if worst > self.mismatch_tolerance else 0
+        if self._mismatch_run < self.mismatch_steps:
+            return
+        self._diagnostics["plant_mismatches"] += 1
+        if not self._mismatch_warned:
+            self._warn_mismatch(worst, self._mismatch_run, stacklevel=5)
+
+    def _warn_mismatch(self, worst: float, run: int, stacklevel: int = 4) -> None:
+        """PlantMismatchWarning, once per episode (``stacklevel``: the user's call of ``command``)."""
+        self._mismatch_warned = True
+        if self.actuator is not None:
+            declared = f"actuator {self.actuator!r}"
+        else:
+            declared = "no actuator (q+ = q + dt u)" if self.level == "velocity" else "no actuator (the zero-order hold)"
+        warnings.warn(
+            f"safety layer: the measured state has departed from the map's prediction by up to {worst:.3g} on "
+            f"{run} steps in a row (mismatch_tolerance {self.mismatch_tolerance:g}), with {declared} declared: the "
+            "plant is not the model, so the noise-free rows may pass their bounds. Declare the actuator "
+            "(roscom_opt.fit_actuator estimates lag and delay from a log) or budget the error (tracking_margin); "
+            "diagnostics['plant_mismatches'] counts these steps", PlantMismatchWarning, stacklevel=stacklevel)
 
     def _compiled_command(self, alpha, q, dq, x, dx, p) -> np.ndarray:
         """One call of the compiled step; the action and the state staged in arrays bound once."""
@@ -549,6 +643,9 @@ class SafetyLayer:
                 self._warn_cascade_restart()
             if code & c_step.WARN_INFEASIBLE:
                 self._infeasible()
+            if code & c_step.WARN_PLANT_MISMATCH and not self._mismatch_warned:
+                self._warn_mismatch(float(np.abs(self._c.outputs["innovation_moments"][:self.manifold.n_rows]).max()),
+                                    int(self._c.view("mismatch_run", ctypes.c_long)[0]))
         if self._qp is None:
             return self._command.copy()
         u_ref = self._command.copy()

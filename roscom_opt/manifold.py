@@ -331,14 +331,17 @@ class ConstraintManifold:
             N, defect = basis(pinv, N_prev)
             return Jz[:, :nq], Jx, pinv, N, defect
 
-        # Velocity level: [dq; ds] = N alpha - J^+ (K_c c + J_x dx).
+        # Velocity level: [dq; ds] = N alpha - J^+ (K_c c + J_x dx). The discrete map's box is that of the
+        # applied velocity, [v_lo, v_hi]: +-v_max, or what a declared lag can reach (roscom_opt.actuator).
+        v_lo, v_hi = T.sym("v_lo", nq), T.sym("v_hi", nq)
         for discrete in (False, True):
             slack = synchronised_slack(s, g_rows[slack_rows], self.slack) if discrete else s
             c_now = g_rows + h_rows(slack)
             J_q, Jx, pinv, N, defect = tangent_at(slack)
             tangent = N @ alpha
             correction = -pinv.apply(K_c * c_now + Jx @ dx)
-            beta = box(correction[:nq], tangent[:nq], -v_max, v_max)
+            lo, hi = (v_lo, v_hi) if discrete else (-v_max, v_max)
+            beta = box(correction[:nq], tangent[:nq], lo, hi)
             diag = [N, c_now, g_rows, J_q, Jx @ dx, pinv.smallest_pivot, defect]
             names_in = base_names + ["dx", "N_prev", "alpha", "K_c", "v_max"]
             if not discrete:
@@ -362,14 +365,14 @@ class ConstraintManifold:
             def jacobian(u, slack=slack):
                 return user.jacobians(q + dt * u[:nq], slack + dt * u[nq:], x + dt * dx, p, r)[0]
 
-            u = _clipped(chord_command(correction, tangent, beta, residual, jacobian, pinv, dt, nq, -v_max, v_max,
-                                       box_share=box), nq, -v_max, v_max)
+            u = _clipped(chord_command(correction, tangent, beta, residual, jacobian, pinv, dt, nq, lo, hi,
+                                       box_share=box), nq, lo, hi)
             e_next, _ = predicted(u)
             excess = row_excess(e_next, T.zeros(n_rows), residual(u), slack_rows)
             fns["discrete_velocity_map"] = _function(
-                "discrete_velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max, dt, predicted_prev],
+                "discrete_velocity_map", base_in + [dx, N_prev, alpha, K_c, v_lo, v_hi, dt, predicted_prev],
                 [u] + diag + [slack, slack + dt * u[nq:], e_next, excess, e_next + r, moments],
-                names_in + ["dt", "predicted_prev"],
+                names_in[:-1] + ["v_lo", "v_hi", "dt", "predicted_prev"],
                 ["u"] + diag_names + discrete_names)
 
         # Acceleration level (the reference ATACOM): the slack sits on the viability

@@ -7,7 +7,9 @@ can be certified:
 
 - the plant is exact by default (:func:`integrate`: ``q+ = q + dt u`` at the
   velocity level, the zero-order-hold double integrator at the acceleration
-  level), or the system file's ``plant(q, dq, u, dt, rng)``;
+  level), through the actuator that ``layer_options["actuator"]`` declares, or the
+  system file's ``plant``: a function ``plant(q, dq, u, dt, rng)`` or an undeclared
+  :class:`~roscom_opt.actuator.Actuator` (a real servo the layer does not know of);
 - ``x`` moves at the constant velocity ``dx0``;
 - each step draws every constraint's noise ``eps`` from its declared model
   (Gaussian; ``Samples`` resampled; an online estimate at its current moments),
@@ -19,6 +21,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from .actuator import Actuator, ActuatorPlant
 from .constraints import ConstraintSet
 from .errors import InvalidParameterError, StateError
 from .noise import Samples
@@ -68,6 +71,11 @@ class PlantTask(gym.Env):
         self._q, self._dq = system.q0.copy(), system.dq0.copy()
         self._x = system.x0.copy()
         self._steps = 0
+        actuator = system.plant if isinstance(system.plant, Actuator) else \
+            options.get("actuator") if system.plant is None else None
+        self._actuator = ActuatorPlant(actuator, self.command_level, m.nq, self.dt) if actuator is not None else None
+        if self._actuator is not None:
+            self._actuator.reset(self._dq)
 
     @staticmethod
     def _sampler(name, noise, noise_law):
@@ -103,12 +111,16 @@ class PlantTask(gym.Env):
         s = self.system
         self._q, self._dq, self._x = s.q0.copy(), s.dq0.copy(), s.x0.copy()
         self._steps = 0
+        if self._actuator is not None:
+            self._actuator.reset(self._dq)
         return self._observation(), {}
 
     def step(self, action):
         u = np.asarray(action, dtype=float).reshape(self._q.size)
         s = self.system
-        if s.plant is None:
+        if self._actuator is not None:
+            q, dq = self._actuator.step(self._q, self._dq, u)
+        elif s.plant is None:
             q, dq = integrate(self.command_level, self._q, self._dq, u, self.dt)
         else:
             q, dq = s.plant(self._q.copy(), self._dq.copy(), u.copy(), self.dt, self.np_random)

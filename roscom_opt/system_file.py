@@ -10,8 +10,10 @@ same file. It is executed (so load only files you trust) and must define:
 
 It may define ``dq0``, ``x0``, ``dx0`` (a constant velocity of ``x``), ``p0``,
 ``layer_options`` (keyword arguments of :class:`~roscom_opt.SafetyLayer`: ``dt``,
-``level``, the limits, ``K_c``, ...) and ``plant(q, dq, u, dt, rng) -> (q, dq)``
-for a plant that does not execute the command exactly.
+``level``, the limits, ``K_c``, ``actuator``, ...) and ``plant``: a function
+``plant(q, dq, u, dt, rng) -> (q, dq)``, or an actuator (``ro.FirstOrderLag(0.7)``),
+for a plant that does not execute the command as the layer was told. Without
+``plant`` the plant is the exact one through the declared ``layer_options["actuator"]``.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ from typing import Callable
 
 import numpy as np
 
+from .actuator import Actuator
 from .constraints import ConstraintSet
 from .errors import EmptySetError, InvalidParameterError, SystemFileError
 from .manifold import ConstraintManifold
@@ -41,7 +44,7 @@ class System:
     dx0: np.ndarray
     p0: np.ndarray
     layer_options: dict = field(default_factory=dict)
-    plant: Callable | None = None
+    plant: Callable | Actuator | None = None
     tightened_in_file: bool = False  # the file defines `manifold`: its eta and risk are its own
 
     @property
@@ -93,8 +96,9 @@ def load_system(path, eta: float = 0.99, risk: str = "cvar") -> System:
         raise SystemFileError(f"{path}: `layer_options` must be a dict of SafetyLayer arguments, "
                               f"got {type(options).__name__}")
     plant = namespace.get("plant")
-    if plant is not None and not callable(plant):
-        raise SystemFileError(f"{path}: `plant` must be a function plant(q, dq, u, dt, rng) -> (q, dq)")
+    if plant is not None and not callable(plant) and not isinstance(plant, Actuator):
+        raise SystemFileError(f"{path}: `plant` must be a function plant(q, dq, u, dt, rng) -> (q, dq) or an "
+                              f"actuator (ro.FirstOrderLag, ro.Delay), got {type(plant).__name__}")
     sizes = {"q0": manifold.nq, "dq0": manifold.nq, "x0": manifold.nx, "dx0": manifold.nx, "p0": manifold.np}
     values = {name: _vector(path, name, namespace.get(name), n) for name, n in sizes.items()}
     system = System(path, manifold, layer_options=dict(options), plant=plant,

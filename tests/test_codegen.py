@@ -19,8 +19,10 @@ def _random_inputs(fn, rng, manifold):
         name, n = fn.name_in(i), fn.nnz_in(i)
         if name == "q":
             v = ARM_Q0 + rng.normal(0, 0.2, n) if n == 3 else rng.normal(0, 1, n)
-        elif name in ("v_max", "a_max"):
+        elif name in ("v_max", "a_max", "v_hi"):
             v = rng.uniform(0.5, 3.0, n)
+        elif name == "v_lo":
+            v = -rng.uniform(0.5, 3.0, n)
         elif name in ("dt",):
             v = np.array([0.01])
         elif name == "r":

@@ -97,7 +97,7 @@ def _states(m, q0, x0, p0, rng, n=4):
         yield {"q": q, "s": s, "x": x, "p": p0, "r": m.offsets, "dq": rng.normal(0, 0.3, m.nq),
                "dx": rng.normal(0, 0.1, m.nx), "N_prev": ro.tangent.null_space_svd(J, m.tangent_dim),
                "alpha": rng.uniform(-1, 1, m.tangent_dim), "K_c": 10.0, "K_v": 20.0,
-               "v_max": np.full(m.nq, 2.0), "a_max": np.full(m.nq, 20.0), "dt": 0.01,
+               "v_max": np.full(m.nq, 2.0), "v_lo": np.full(m.nq, -2.0), "v_hi": np.full(m.nq, 2.0), "a_max": np.full(m.nq, 20.0), "dt": 0.01,
                "predicted_prev": rng.normal(0, 1e-3, m.n_rows), "psi_prev": rng.normal(0, 1e-3, m.n_rows)}
 
 

@@ -19,6 +19,7 @@
 #define ACCELERATION @NAME@_ACCELERATION
 #define DISCRETE @NAME@_DISCRETE
 #define CASCADE (DISCRETE && ACCELERATION)
+#define DELAY @NAME@_DELAY
 
 /* Thresholds of roscom_opt.layer, with the same meaning. */
 #define BASIS_TOLERANCE 1e-9  /* orthonormality defect past which the basis is rebuilt by SVD */
@@ -45,7 +46,7 @@ typedef @NAME@_workspace workspace;
  * refused step leaves the controller exactly as it was and it steps on as if the call never came. */
 #define CARRIED(X) X(q, NQ) X(dq, NQ) X(x, NX) X(dx, NX) X(p, NP) X(alpha, AD) X(s, NS) X(r, NR) \
   X(N_prev, NZ * AD) X(psi_prev, NR) X(predicted_prev, NR) X(margin, NR) X(innovation_sums, 2 * NR) \
-  X(params.offsets, NR)
+  X(params.offsets, NR) X(pending, DELAY * NQ) X(lag_velocity, NQ)
 #define CARRY(field, n) \
   if (save) memcpy(at, ws->field, sizeof(double) * (n)); else memcpy(ws->field, at, sizeof(double) * (n)); \
   at += (n);
@@ -55,12 +56,14 @@ static void carry(workspace* ws, int save) {
   CARRIED(CARRY)
   if (save) {
     ws->saved_count = ws->innovation_count;
+    ws->saved_mismatch_run = ws->mismatch_run;
     ws->saved_flags[0] = ws->has_prediction;
     ws->saved_flags[1] = ws->ready;
     ws->saved_diagnostics = ws->diagnostics;
   } else {
     int status = ws->diagnostics.status, argument = ws->diagnostics.bad_argument;
     ws->innovation_count = ws->saved_count;
+    ws->mismatch_run = ws->saved_mismatch_run;
     ws->has_prediction = ws->saved_flags[0];
     ws->ready = ws->saved_flags[1];
     ws->diagnostics = ws->saved_diagnostics;
@@ -258,7 +261,85 @@ static int reinitialise_basis(workspace* ws) {
   return call_map(ws) ? fail(ws, @NAME@_ERR_EVALUATION, 0) : 0;
 }
 
+/* roscom_opt.actuator.ActuatorState: nothing known in flight at a start, so every pending command
+ * holds the measured velocity (zero acceleration at the acceleration level). */
+static void actuator_reset(workspace* ws, const double* dq) {
+  int i, j;
+  for (i = 0; i < NQ; ++i) {
+    double v = (!ACCELERATION && dq) ? dq[i] : 0.0;
+    ws->lag_velocity[i] = v;
+    for (j = 0; j < DELAY; ++j) ws->pending[j * NQ + i] = v;
+  }
+}
+
+/* The state at which the next command starts to act, in ws->q, dq, x (the measured one kept), and
+ * at the velocity level the applied velocity's box there (ActuatorState.predict). */
+static void actuator_predict(workspace* ws, int measured_dq) {
+  const double dt = ws->params.dt;
+  int i, j;
+  memcpy(ws->measured_q, ws->q, sizeof(double) * NQ);
+  memcpy(ws->measured_dq, ws->dq, sizeof(double) * NQ);
+  if (NX) memcpy(ws->measured_x, ws->x, sizeof(double) * NX);
+  for (i = 0; i < NQ; ++i) {
+    if (ACCELERATION) {
+      for (j = 0; j < DELAY; ++j) {
+        double a = ws->pending[j * NQ + i];
+        ws->q[i] += dt * ws->dq[i] + 0.5 * dt * dt * a;
+        ws->dq[i] += dt * a;
+      }
+    } else {
+      const double rate = ws->params.actuator_rate[i];
+      double v = measured_dq ? ws->dq[i] : ws->lag_velocity[i];
+      ws->lag_now[i] = v;
+      for (j = 0; j < DELAY; ++j) {
+        v = v + rate * (ws->pending[j * NQ + i] - v);
+        ws->q[i] += dt * v;
+      }
+      ws->hold[i] = (1.0 - rate) * v;
+      ws->v_lo[i] = ws->hold[i] - rate * ws->params.velocity_limit[i];
+      ws->v_hi[i] = ws->hold[i] + rate * ws->params.velocity_limit[i];
+    }
+  }
+  for (i = 0; i < NX; ++i) ws->x[i] += (DELAY * dt) * ws->dx[i];
+}
+
+static void restore_measured(workspace* ws) {
+  memcpy(ws->q, ws->measured_q, sizeof(double) * NQ);
+  memcpy(ws->dq, ws->measured_dq, sizeof(double) * NQ);
+  if (NX) memcpy(ws->x, ws->measured_x, sizeof(double) * NX);
+}
+
+/* The command that makes the actuator apply the map's u, into u; it joins the pending commands. */
+static void actuator_command(workspace* ws, double* u) {
+  int i, j;
+  for (i = 0; i < NQ; ++i) {
+    double command = ws->out[OUT_U + i];
+    if (!ACCELERATION) {
+      const double rate = ws->params.actuator_rate[i];
+      double acting;
+      command = (command - ws->hold[i]) / rate;
+      acting = DELAY ? ws->pending[i] : command; /* what the plant applies over this interval */
+      ws->lag_velocity[i] = ws->lag_now[i] + rate * (acting - ws->lag_now[i]);
+    }
+    for (j = 0; j + 1 < DELAY; ++j) ws->pending[j * NQ + i] = ws->pending[(j + 1) * NQ + i];
+    if (DELAY) ws->pending[(DELAY - 1) * NQ + i] = command;
+    u[i] = command;
+  }
+}
+
 #if DISCRETE
+/* A step whose rows missed their prediction (beyond mismatch_tolerance) after mismatch_steps such
+ * steps in a row: the plant is not the model. */
+static int plant_mismatch(workspace* ws) {
+  double worst = 0.0;
+  int i;
+  for (i = 0; i < NR; ++i) worst = fmax(worst, fabs(ws->out[OUT_INNOVATION_MOMENTS + i]));
+  ws->mismatch_run = worst > ws->params.mismatch_tolerance ? ws->mismatch_run + 1 : 0;
+  if (ws->mismatch_run < ws->params.mismatch_steps) return 0;
+  ws->diagnostics.plant_mismatches += 1;
+  return @NAME@_WARN_PLANT_MISMATCH;
+}
+
 /* roscom_opt.tracking.TrackingMargin.accumulate, term by term. */
 static void accumulate_innovations(workspace* ws) {
   const @NAME@_params* pr = &ws->params;
@@ -298,6 +379,11 @@ static int check_params(workspace* ws, const @NAME@_params* pr) {
     if (!(isfinite(pr->action_scale[i]) && pr->action_scale[i] > 0.0))
       return fail(ws, @NAME@_ERR_PARAMETER, @NAME@_PARAM_ACTION_SCALE);
   if (!all_finite(pr->offsets, NR)) return fail(ws, @NAME@_ERR_PARAMETER, @NAME@_PARAM_OFFSETS);
+  for (i = 0; i < NQ; ++i)
+    if (!(pr->actuator_rate[i] > 0.0 && pr->actuator_rate[i] <= 1.0) || (ACCELERATION && pr->actuator_rate[i] != 1.0))
+      return fail(ws, @NAME@_ERR_PARAMETER, @NAME@_PARAM_ACTUATOR_RATE);
+  if (!(isfinite(pr->mismatch_tolerance) && pr->mismatch_tolerance > 0.0) || pr->mismatch_steps < 1)
+    return fail(ws, @NAME@_ERR_PARAMETER, @NAME@_PARAM_MISMATCH);
   if (pr->tracking && (!DISCRETE || pr->tracking_min_samples < 2 || pr->tracking_refresh < 1 ||
                        !all_finite(pr->tracking_kappa, NR) || !all_finite(pr->tracking_sigma, NR)))
     return fail(ws, @NAME@_ERR_PARAMETER, @NAME@_PARAM_TRACKING);
@@ -317,6 +403,8 @@ int @NAME@_init_params(workspace* ws, const @NAME@_params* params, const double*
   return @NAME@_reset(ws, q0, dq0, x0, NULL, p0);
 }
 
+static int start_basis(workspace* ws, int code);
+
 static int reset(workspace* ws, const double* q, const double* dq, const double* x, const double* dx,
                  const double* p) {
   int i, j, code = @NAME@_OK;
@@ -329,6 +417,24 @@ static int reset(workspace* ws, const double* q, const double* dq, const double*
   for (j = 0; j < NS; ++j) worst = fmax(worst, ws->positions[slack_rows[j]]);
   if (worst > START_TOLERANCE) code |= @NAME@_WARN_START_OUTSIDE;
   for (i = 0; i < AD; ++i) ws->alpha[i] = 0.0;
+  ws->mismatch_run = 0;
+  actuator_reset(ws, dq);
+  actuator_predict(ws, dq != NULL);
+  code = start_basis(ws, code);
+  restore_measured(ws);
+  if (code < 0) return code;
+  memset(&ws->diagnostics, 0, sizeof(ws->diagnostics));
+  ws->diagnostics.smallest_pivot = INFINITY;
+  ws->diagnostics.start_violation = worst;
+  for (i = 0; i < NR; ++i) ws->diagnostics.tracking_margin = fmax(ws->diagnostics.tracking_margin, ws->margin[i]);
+  ws->diagnostics.status = code;
+  ws->ready = 1;
+  return code;
+}
+
+/* Slack, cascade memory and tangent basis at the (predicted) start state; code, or a negative error. */
+static int start_basis(workspace* ws, int code) {
+  int i;
   if (start_from_state(ws)) return ws->diagnostics.status;
   if (call_jacobian(ws)) return fail(ws, @NAME@_ERR_EVALUATION, 0);
   if (!all_finite(ws->J_z, NR * NZ)) return fail(ws, @NAME@_ERR_NONFINITE_OUTPUT, 0);
@@ -338,12 +444,6 @@ static int reset(workspace* ws, const double* q, const double* dq, const double*
   memset(ws->N_prev, 0, sizeof(double) * NZ * AD);
   for (i = 0; i < AD; ++i) ws->N_prev[i * NZ + i] = 1.0;
   if (procrustes_align(ws)) return ws->diagnostics.status;
-  memset(&ws->diagnostics, 0, sizeof(ws->diagnostics));
-  ws->diagnostics.smallest_pivot = INFINITY;
-  ws->diagnostics.start_violation = worst;
-  for (i = 0; i < NR; ++i) ws->diagnostics.tracking_margin = fmax(ws->diagnostics.tracking_margin, ws->margin[i]);
-  ws->diagnostics.status = code;
-  ws->ready = 1;
   return code;
 }
 
@@ -418,10 +518,11 @@ int @NAME@_set_offsets(workspace* ws, const double* r) {
   return settled(ws, set_offsets(ws, r));
 }
 
+static int map_step(workspace* ws, int clipped);
+
 static int step(workspace* ws, const double* alpha, const double* q, const double* dq, const double* x,
                 const double* dx, const double* p, double* u) {
-  int i, code = @NAME@_OK, clipped = 0;
-  double* out = ws->out;
+  int i, code, clipped = 0;
   if (!ws->ready) return fail(ws, @NAME@_ERR_NOT_INITIALISED, @NAME@_ARG_WORKSPACE);
   if (!alpha) return fail(ws, @NAME@_ERR_NULL_ARGUMENT, @NAME@_ARG_ALPHA);
   if (!u) return fail(ws, @NAME@_ERR_NULL_ARGUMENT, @NAME@_ARG_U);
@@ -434,6 +535,18 @@ static int step(workspace* ws, const double* alpha, const double* q, const doubl
   if (clipped && ws->params.strict_actions) return fail(ws, @NAME@_ERR_ACTION_RANGE, @NAME@_ARG_ALPHA);
   if (load_state(ws, q, dq, x, dx, p)) return ws->diagnostics.status;
   update_offsets(ws);
+  actuator_predict(ws, dq != NULL);
+  code = map_step(ws, clipped);
+  if (code >= 0) actuator_command(ws, u);
+  restore_measured(ws);
+  return ws->diagnostics.status = code;
+}
+
+/* The map at the predicted state and what follows it: basis, cascade, tracking, slack; the map's
+ * command stays in ws->out. Returns the warning bits or a negative error. */
+static int map_step(workspace* ws, int clipped) {
+  int code = @NAME@_OK;
+  double* out = ws->out;
   if (call_map(ws)) return fail(ws, @NAME@_ERR_EVALUATION, 0);
   if (!(out[OUT_BASIS_DEFECT] <= BASIS_TOLERANCE)) {
 #if DISCRETE
@@ -473,21 +586,23 @@ static int step(workspace* ws, const double* alpha, const double* q, const doubl
   ws->diagnostics.steps += 1;
   memcpy(ws->N_prev, out + OUT_N, sizeof(double) * NZ * AD);
 #if DISCRETE
-  if (ws->params.tracking) {
-    if (ws->has_prediction) accumulate_innovations(ws);
-    memcpy(ws->predicted_prev, out + OUT_PREDICTED, sizeof(double) * NR);
-    ws->has_prediction = 1;
+  if (ws->has_prediction) {
+    code |= plant_mismatch(ws);
+    if (ws->params.tracking) accumulate_innovations(ws);
   }
+  memcpy(ws->predicted_prev, out + OUT_PREDICTED, sizeof(double) * NR);
+  ws->has_prediction = 1;
   if (ws->diagnostics.tracking_capped) code |= @NAME@_WARN_TRACKING_CAPPED;
   memcpy(ws->s, out + OUT_S_NEXT, sizeof(double) * NS);
 #else
-  for (i = 0; i < NS; ++i) ws->s[i] += ws->params.dt * out[OUT_U + NQ + i];
+  {
+    int i;
+    for (i = 0; i < NS; ++i) ws->s[i] += ws->params.dt * out[OUT_U + NQ + i];
+  }
 #endif
 #if CASCADE
   memcpy(ws->psi_prev, out + OUT_PSI, sizeof(double) * NR);
 #endif
-  memcpy(u, out + OUT_U, sizeof(double) * NQ);
-  ws->diagnostics.status = code;
   return code;
 }
 
@@ -512,6 +627,7 @@ void* @NAME@_member(workspace* ws, const char* name, long* length) {
       {"out", offsetof(workspace, out), @NAME@_N_OUT}, {"offsets", offsetof(workspace, params.offsets), NR},
       {"tracking_cap", offsetof(workspace, params.tracking_cap), NR},
       {"innovation_count", offsetof(workspace, innovation_count), 1},
+      {"pending", offsetof(workspace, pending), DELAY * NQ}, {"mismatch_run", offsetof(workspace, mismatch_run), 1}, {"lag_velocity", offsetof(workspace, lag_velocity), NQ},
   };
   size_t i;
   for (i = 0; i < sizeof(members) / sizeof(members[0]); ++i)

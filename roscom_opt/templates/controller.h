@@ -52,6 +52,7 @@ extern "C" {
 #define @UNAME@_ROW_NAMES {@ROW_NAMES@} /* initialiser of const char* [@UNAME@_N_ROWS] */
 #define @UNAME@_ROW_SIGNS {@ROW_SIGNS@} /* sign_i above */
 @TIGHTENING@
+#define @UNAME@_DELAY @DELAY@                /* the declared actuator's delay, in samples (ro.Delay) */
 
 /* ---- return codes ----------------------------------------------------------------------
  * 0 is success. A positive code is a set of warning bits: u was written and is safe to apply.
@@ -86,6 +87,9 @@ extern "C" {
                                           (diagnostics.bad_argument: its @UNAME@_PARAM_* number) */
 #define @UNAME@_ERR_ACTION_RANGE (-8)   /* params.strict_actions: alpha is outside [-1, 1] */
 #define @UNAME@_ERR_INFEASIBLE (-9)     /* @NAME@_set_offsets: no point of the set under the new offsets
+#define @UNAME@_WARN_PLANT_MISMATCH 256 /* the measured rows missed the map's prediction by more than
+                                          params.mismatch_tolerance on params.mismatch_steps steps in a
+                                          row: the plant is not the declared model (actuator, integrator) */
                                           was found from the current state (refused, old offsets kept);
                                           @NAME@_step with params.strict: as @UNAME@_WARN_INFEASIBLE */
 
@@ -110,6 +114,8 @@ extern "C" {
 #define @UNAME@_PARAM_ACTION_SCALE 6
 #define @UNAME@_PARAM_OFFSETS 7
 #define @UNAME@_PARAM_TRACKING 8
+#define @UNAME@_PARAM_ACTUATOR_RATE 9
+#define @UNAME@_PARAM_MISMATCH 10
 
 #define @UNAME@_DIM_(n) ((n) > 0 ? (n) : 1) /* C has no empty arrays */
 
@@ -131,6 +137,10 @@ typedef struct {
                                                         half its room at the set's deepest point (check_feasible) */
   int strict_actions;                           /* 1: alpha outside [-1, 1] is an error, not clipped */
   int strict;                                   /* 1: an empty set (@UNAME@_WARN_INFEASIBLE) is an error */
+  double actuator_rate[@UNAME@_NQ];              /* velocity level: the lag v+ = v + rate (u - v), in (0, 1];
+                                                   1 for none (ro.FirstOrderLag) */
+  double mismatch_tolerance;                    /* a row missing its prediction by more than this (> 0) ... */
+  long mismatch_steps;                          /* ... on this many steps in a row (>= 1) is a plant mismatch */
 } @NAME@_params;
 
 /* In @NAME@_params.c: the options the system file's layer_options fixed when this controller
@@ -145,6 +155,7 @@ typedef struct {
   long steps;                 /* steps since the last init/reset */
   long basis_resets;          /* tangent bases rebuilt by SVD since the last init/reset */
   long cascade_restarts;      /* acceleration cascades restarted since the last init/reset */
+  long plant_mismatches;      /* steps flagged @UNAME@_WARN_PLANT_MISMATCH since the last init/reset */
   double smallest_pivot;      /* of J J^T at the last step; below the rank tolerance: rank lost */
   double predicted_excess;    /* how far the limits kept the last command from its target */
   double tracking_margin;     /* the largest row margin for the plant's tracking error */
@@ -176,6 +187,15 @@ typedef struct {
   double margin[@UNAME@_DIM_(@UNAME@_N_ROWS)];     /* tracking margin per row */
   double innovation_sums[@UNAME@_DIM_(2 * @UNAME@_N_ROWS)]; /* [sum of innovations; of squares] */
   long innovation_count;
+  long mismatch_run;                            /* consecutive steps whose rows missed their prediction */
+  /* The declared actuator: commands sent but not yet applied (oldest first), the lag's velocity as
+   * this controller predicts it (used where dq is NULL), the state the map acts at, and the box of
+   * the applied velocity there. The measured state is kept to restore q, dq, x after the step. */
+  double pending[@UNAME@_DIM_(@UNAME@_DELAY * @UNAME@_NQ)];
+  double lag_velocity[@UNAME@_DIM_(@UNAME@_NQ)], lag_now[@UNAME@_DIM_(@UNAME@_NQ)], hold[@UNAME@_DIM_(@UNAME@_NQ)];
+  double v_lo[@UNAME@_DIM_(@UNAME@_NQ)], v_hi[@UNAME@_DIM_(@UNAME@_NQ)];
+  double measured_q[@UNAME@_DIM_(@UNAME@_NQ)], measured_dq[@UNAME@_DIM_(@UNAME@_NQ)];
+  double measured_x[@UNAME@_DIM_(@UNAME@_NX)];
   double positions[@UNAME@_DIM_(@UNAME@_N_ROWS)];  /* init/reset: each row's slack-free value (> 0: outside) */
   double rows[@UNAME@_DIM_(@UNAME@_N_ROWS)];       /* the rows the slack is set from (velocity or viability) */
   double psi_start[@UNAME@_DIM_(@UNAME@_N_ROWS)];
@@ -193,8 +213,8 @@ typedef struct {
   double w[@UNAME@_DIM_(@UNAME@_SZ_W)];
   /* The carried state at the start of the call in progress, restored where it fails. */
   double saved[@UNAME@_DIM_(2 * @UNAME@_NQ + 2 * @UNAME@_NX + @UNAME@_NP + @UNAME@_ACTION_DIM + @UNAME@_N_SLACK +
-                           7 * @UNAME@_N_ROWS + @UNAME@_NZ * @UNAME@_ACTION_DIM)];
-  long saved_count;
+                           7 * @UNAME@_N_ROWS + @UNAME@_NZ * @UNAME@_ACTION_DIM + (@UNAME@_DELAY + 1) * @UNAME@_NQ)];
+  long saved_count, saved_mismatch_run;
   int saved_flags[2];
   @NAME@_diagnostics saved_diagnostics;
 } @NAME@_workspace;
@@ -222,7 +242,9 @@ int @NAME@_reset(@NAME@_workspace* ws, const double* q, const double* dq, const 
  *   alpha: @UNAME@_ACTION_DIM values, the action (scaled by params.action_scale);
  *   q, dq: joint positions and velocities (dq may be NULL at the velocity level);
  *   x, dx, p: external state, its velocity, parameters (NULL keeps the previous values);
- *   u: out, @UNAME@_NQ values, the command to hold for dt.
+ *   u: out, @UNAME@_NQ values, the command to send, held for dt (with a declared actuator, the
+ *      command that makes it apply the map's velocity @UNAME@_DELAY samples on; dq, where given at
+ *      the velocity level, is the velocity the joints apply now, the declared lag's state).
  * alpha outside [-1, 1] is clipped (@UNAME@_WARN_ACTION_CLIPPED), or refused with params.strict_actions.
  * Returns 0, a set of @UNAME@_WARN_* bits, or a negative @UNAME@_ERR_* (u and the workspace's carried
  * state untouched). */
