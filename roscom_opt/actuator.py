@@ -62,9 +62,9 @@ class Actuator:
     def rates(self, level: str, nq: int) -> np.ndarray:
         """The lag rate per joint for a layer at ``level``; a lag at the acceleration level is refused."""
         if self.lags and level != "velocity":
-            raise InvalidParameterError(f"{self!r}: FirstOrderLag is a velocity-level actuator (v+ = v + rate (u - v)), "
-                                        f"but the layer's level is {level!r}; at the acceleration level declare "
-                                        "Delay only")
+            raise InvalidParameterError(f"{self!r}: FirstOrderLag is a velocity-level actuator "
+                                        f"(v+ = v + rate (u - v)), but the layer's level is {level!r}; at the "
+                                        "acceleration level declare Delay only")
         if self.rate.ndim == 1 and self.rate.size != nq:
             raise InvalidParameterError(f"FirstOrderLag rate has {self.rate.size} values, the layer has {nq} joints")
         return np.broadcast_to(self.rate, (nq,)).copy()
@@ -157,13 +157,17 @@ class ActuatorFit:
     residuals: dict[int, float]  # total squared residual for every delay tried
 
 
-def fit_actuator(u_log, v_log, dt: float, max_delay: int = MAX_FIT_DELAY) -> ActuatorFit:
+def fit_actuator(u_log, v_log, dt: float, q_log=None, max_delay: int = MAX_FIT_DELAY) -> ActuatorFit:
     """Least-squares lag and delay from a logged trace: ``u_log[k]`` the command sent at sample ``k``,
-    ``v_log[k]`` the joint velocity measured at sample ``k`` (arrays ``(steps, joints)``, or 1-D for one joint).
+    ``v_log[k]`` the joint velocity measured at sample ``k`` (arrays ``(steps, joints)``, or 1-D for one joint),
+    and optionally ``q_log[k]`` the joint positions measured there.
 
-    For each delay ``d`` in ``0..max_delay`` the model ``v_log[k+1] - v_log[k] = a (u_log[k-d] - v_log[k])``
-    is linear in the rate ``a`` (one per joint), solved in closed form; the delay with the smallest
-    residual wins. Rates above 1 (an overshooting servo) are clipped to 1, the declared model's limit.
+    The model is the layer's: the velocity applied over ``[k, k+1]`` is
+    ``w_k = v_log[k] + a (u_log[k-d] - v_log[k])``. ``w_k`` is ``(q_log[k+1] - q_log[k]) / dt`` where positions
+    are given (what moves the joints, which a simulator's or a servo's end-of-sample velocity may not show),
+    else ``v_log[k+1]`` (a pure lag's). For each delay ``d`` in ``0..max_delay`` the rate ``a`` (one per joint)
+    is solved in closed form; the delay with the smallest residual wins. Rates above 1 (an overshooting
+    servo) are clipped to 1, the declared model's limit.
     """
     u, v = (np.asarray(a, dtype=float) for a in (u_log, v_log))
     u, v = (a.reshape(-1, 1) if a.ndim == 1 else a for a in (u, v))
@@ -176,11 +180,18 @@ def fit_actuator(u_log, v_log, dt: float, max_delay: int = MAX_FIT_DELAY) -> Act
         raise InvalidParameterError(f"dt must be finite and > 0, got {shown(dt)}")
     if isinstance(max_delay, bool) or not isinstance(max_delay, numbers.Integral) or max_delay < 0:
         raise InvalidParameterError(f"max_delay must be a non-negative integer, got {max_delay!r}")
+    if q_log is None:
+        applied = v[1:]
+    else:
+        q = np.asarray(q_log, dtype=float).reshape(v.shape) if np.size(q_log) == v.size else None
+        if q is None or not np.isfinite(q).all():
+            raise InvalidParameterError(f"q_log must be finite, of the shape of v_log {v.shape}, got {np.shape(q_log)}")
+        applied = np.diff(q, axis=0) / dt
     steps = u.shape[0]
     if steps < max_delay + 10:
         raise InvalidParameterError(f"fit_actuator needs at least max_delay + 10 = {max_delay + 10} samples, "
                                     f"got {steps}")
-    change = v[max_delay + 1:] - v[max_delay:-1]
+    change = applied[max_delay:] - v[max_delay:-1]
     best = None
     residuals = {}
     for d in range(max_delay + 1):

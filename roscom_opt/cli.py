@@ -14,7 +14,7 @@
     roscom verify [--env circle | --constraints FILE.py] [--method roscom|atacom] [--risk cvar] [--eta 0.99]
                   [--steps N] [--mode nullspace|qp] [--discretisation discrete|euler] [--k-c K]
                   [--policy random|smooth|boundary|RUN_DIR] [--noise-law gaussian|student_t3|uniform|bimodal]
-                  [--nominal-tol 1e-6] [--out DIR]
+                  [--lag RATE[,RATE...]] [--delay STEPS] [--nominal-tol 1e-6] [--out DIR]
     roscom codegen FILE.py [--out DIR] [--name NAME] [--example FUNCTION]
     roscom codegen FILE.py --controller DIR [--name NAME]   (a C controller: docs/c_api.md)
 
@@ -148,6 +148,12 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--noise-law", default=None,
                    help="the true noise's law, with the declared mean and std: gaussian, student_t3, uniform, "
                         "bimodal (default: gaussian for a task, the declared model for a system file)")
+    v.add_argument("--lag", default=None, metavar="RATE[,RATE...]",
+                   help="declare a first-order lag actuator, v+ = v + RATE (u - v), one rate or one per joint "
+                        "(velocity level; roscom_opt.fit_actuator estimates it). It tells the layer; the plant "
+                        "stays the task's")
+    v.add_argument("--delay", type=int, default=None, metavar="STEPS",
+                   help="declare an actuator delay of STEPS samples (with --lag, both)")
     v.add_argument("--nominal-tol", type=float, default=NOMINAL_TOLERANCE, dest="nominal_tol",
                    help="a noise-free row past its tightened bound by more than this is not kept "
                         f"(default {NOMINAL_TOLERANCE:g}); the command exits 1 when any row is not kept")
@@ -262,6 +268,15 @@ def _verify(args) -> int:
         raise InvalidParameterError(f"--nominal-tol must be finite and >= 0, got {args.nominal_tol!r}")
     overrides = {key: value for key, value in (("mode", args.mode), ("discretisation", args.discretisation),
                                                 ("K_c", args.K_c)) if value is not None}
+    if args.lag is not None or args.delay is not None:
+        from .actuator import Actuator
+
+        try:
+            rate = [float(r) for r in args.lag.split(",")] if args.lag is not None else 1.0
+        except ValueError as exc:
+            raise InvalidParameterError(f"--lag must be a rate or comma-separated rates, got {args.lag!r}") from exc
+        overrides["actuator"] = Actuator(rate[0] if isinstance(rate, list) and len(rate) == 1 else rate,
+                                         args.delay or 0)
     _refuse_what_does_not_apply(args)
     eta, risk = 0.99 if args.eta is None else args.eta, args.risk or "cvar"
     if args.constraints is not None:
@@ -306,6 +321,9 @@ def _verify(args) -> int:
     print("(viol., worst: the true, noisy constraint; nominal, worst: the noise-free row past its tightened bound; "
           "binding, predicted: steps on which the map predicted the row past its bound, the limits binding, "
           "and the worst such forecast)")
+    if reports[0].plant_mismatch_steps:
+        print(f"the plant departed from the layer's model on {reports[0].plant_mismatch_steps} steps "
+              "(PlantMismatchWarning): declare its actuator (--lag, --delay; roscom_opt.fit_actuator)")
     print(f"wrote {write_report(reports, args.out, title)}")
     failed = [r for r in reports if not r.kept]
     for r in failed:

@@ -77,6 +77,8 @@ class ConstraintReport:
     # None for the Euler map, which predicts nothing.
     box_binding_steps: int | None = None
     worst_predicted_excess: float | None = None
+    # Steps on which the layer found the plant departing from its model (PlantMismatchWarning), whole layer.
+    plant_mismatch_steps: int = 0
 
     @property
     def minimum_steps(self) -> int:
@@ -199,9 +201,12 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
     predicted_worst = dict.fromkeys(limits, 0.0)
     rows_fn = m.functions["constraint_rows"]
     p_key = "p_measured" if getattr(env, "parameters", "nominal") == "measured" else "p_nominal"
+    mismatches, seen = 0, 0
     obs, _ = env.reset(seed=seed)
     for _ in range(int(steps)):
         obs, _, terminated, truncated, info = env.step(act(obs))
+        flagged = layer.diagnostics["plant_mismatches"]
+        mismatches, seen = mismatches + flagged - seen, flagged
         if predicts:
             # The map's rows at the next sample, as it predicted them (against its own, margin-tightened offsets).
             forecast = layer.outputs["e_next"]
@@ -226,11 +231,13 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
                     nominal_worst[name] = max(nominal_worst[name], nominal)
         if terminated or truncated:
             obs, _ = env.reset()
+            seen = 0
     n = int(steps)
     return [ConstraintReport(name, kind, n, int(counts[name]), counts[name] / n,
                              clopper_pearson_upper(int(counts[name]), n), 1.0 - m.eta[name], worst[name],
                              nominal_counts[name], nominal_worst[name], float(nominal_tolerance),
-                             binding[name] if predicts else None, predicted_worst[name] if predicts else None)
+                             binding[name] if predicts else None, predicted_worst[name] if predicts else None,
+                             mismatches)
             for name, (kind, _) in limits.items()]
 
 

@@ -175,7 +175,20 @@ def test_a_controller_with_a_declared_actuator_builds_clean(tmp_path):
     folder = tmp_path / "disc"
     assert ro.cli.main(["codegen", str(path), "--controller", str(folder), "--name", "disc"]) == 0
     header = (folder / "disc_controller.h").read_text()
-    assert "#define disc_DELAY 2" in header and "disc_WARN_PLANT_MISMATCH 32" in header
+    assert "#define disc_DELAY 2" in header and "disc_WARN_PLANT_MISMATCH 256" in header
     assert ".actuator_rate = {0.7, 0.7}" in (folder / "disc_params.c").read_text()
     run = subprocess.run(["make", "-s", "controller"], cwd=folder, capture_output=True, text=True)
     assert run.returncode == 0 and "warning" not in run.stderr, run.stderr
+
+
+def test_verify_declares_an_actuator_from_the_command_line(tmp_path, capsys):
+    """`roscom verify --lag --delay` tells the layer; here the plant is the file's exact one, so the layer that
+    expects a late servo is told it was wrong, loudly."""
+    args = ["verify", "--constraints", str(DISC), "--policy", "boundary", "--steps", "400", "--out", str(tmp_path)]
+    with pytest.warns(PlantMismatchWarning, match=r"FirstOrderLag\(0.7\) \+ Delay\(1\)"):
+        ro.cli.main(args + ["--lag", "0.7", "--delay", "1"])
+    assert "the plant departed from the layer's model on" in capsys.readouterr().out
+    assert ro.cli.main(args + ["--delay", "-1"]) == 2
+    assert "Delay steps must be a non-negative integer, got -1" in capsys.readouterr().err
+    assert ro.cli.main(args + ["--lag", "fast"]) == 2
+    assert "--lag must be a rate" in capsys.readouterr().err

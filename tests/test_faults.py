@@ -354,3 +354,74 @@ def test_the_c_fault_harness(tmp_path, level, sanitize):
     run = subprocess.run([str(binary)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert "9 faults refused without a change" in run.stdout
+
+
+# ----- the plant is not the model: lag, delay, hold, push ---------------------------------------------
+
+DISC = Path(__file__).resolve().parents[1] / "examples" / "two_link_disc.py"
+SERVOS = {"lag 0.7": ro.FirstOrderLag(0.7), "delay 1": ro.Delay(1), "lag 0.7 + delay 1": ro.FirstOrderLag(0.7) + ro.Delay(1)}
+
+
+@pytest.mark.parametrize("compiled", PATHS)
+@pytest.mark.parametrize("servo", list(SERVOS))
+def test_an_undeclared_servo_is_loud_and_a_declared_one_is_kept(servo, compiled):
+    """The 2-link arm 0.1 m off a disc under the worst-case policy: a lagging or late servo the layer was not
+    told of takes the noise-free row past its bound, and the layer warns and verify says not kept; declared,
+    the row holds to 1e-6 and nothing warns."""
+    system = load_system(DISC)
+    system.plant = SERVOS[servo]
+    with pytest.warns(ro.errors.PlantMismatchWarning, match="no actuator"):
+        blind = ro.verify.verify_system(system, "boundary", 2000, seed=0, compiled=compiled)[0]
+    assert blind.worst_nominal_excess > 1e-4 and not blind.kept and blind.plant_mismatch_steps > 100
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ro.errors.PlantMismatchWarning)
+        declared = ro.verify.verify_system(system, "boundary", 2000, seed=0, compiled=compiled,
+                                           actuator=SERVOS[servo])[0]
+    assert declared.worst_nominal_excess <= 1e-6 and declared.kept and declared.plant_mismatch_steps == 0
+
+
+@pytest.mark.parametrize("compiled", PATHS)
+def test_a_failed_step_leaves_the_pending_commands_as_they_were(compiled):
+    arm = Arm("velocity", compiled, actuator=ro.FirstOrderLag(0.6) + ro.Delay(2))
+    arm.step(40)
+    pending = (arm.a._c.view("pending") if compiled else arm.a._actuator.pending).copy()
+    with pytest.raises(StateError):
+        arm.a.command(arm.rng.uniform(-1, 1, arm.a.action_dim), [1e200, 0.0, 0.0], arm.dq, ARM_X0, None, ARM_P0)
+    np.testing.assert_array_equal(arm.a._c.view("pending") if compiled else arm.a._actuator.pending, pending)
+    arm.step(100)  # bit-identical to the twin
+
+
+def _held_or_pushed(compiled, fault, steps=900, start=300, stop=500):
+    """The 3-link arm under random actions; between ``start`` and ``stop`` the plant holds the joints still
+    (``hold``) or pushes them 2 mm a step along +q0 (``push``). Returns the layer, the warnings and the rows."""
+    m = arm_set().tighten(eta=0.99, risk="cvar")
+    layer = ro.SafetyLayer(m, dt=0.01, velocity_limit=2.0, compiled=compiled)
+    rows = m.functions["constraint_rows"]
+    q = ARM_Q0.copy()
+    layer.reset(q, np.zeros(3), ARM_X0, ARM_P0)
+    rng = np.random.default_rng(2)
+    worst_after, counts = -np.inf, []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for k in range(steps):
+            u = layer.command(rng.uniform(-1, 1, layer.action_dim), q, None, ARM_X0, None, ARM_P0)
+            assert np.isfinite(u).all()
+            if start <= k < stop and fault == "hold":
+                continue
+            q = q + 0.01 * u + (np.array([0.002, 0.0, 0.0]) if start <= k < stop else 0.0)
+            counts.append(layer.diagnostics["plant_mismatches"])
+            if k >= stop + 100:  # once the fault is over, error correction has brought the rows back
+                worst_after = max(worst_after, float(np.max(np.asarray(rows(q, ARM_X0, ARM_P0, m.offsets))[m.slack_rows])))
+    mismatch = [w for w in caught if issubclass(w.category, ro.errors.PlantMismatchWarning)]
+    return layer, mismatch, worst_after, counts
+
+
+@pytest.mark.parametrize("compiled", PATHS)
+@pytest.mark.parametrize("fault", ["hold", "push"])
+def test_a_held_or_pushed_arm_is_reported_once_and_recovers(compiled, fault):
+    layer, mismatch, worst_after, counts = _held_or_pushed(compiled, fault)
+    assert len(mismatch) == 1  # once in the episode, however long the fault
+    flagged = layer.diagnostics["plant_mismatches"]
+    assert 150 <= flagged <= 200 + 2  # the fault's steps (less the first mismatch_steps), a step or two after it
+    assert counts[-1] == counts[-300]  # nothing flagged once the plant follows again
+    assert worst_after <= 1e-6
