@@ -77,6 +77,9 @@ extern "C" {
 #define @UNAME@_WARN_INFEASIBLE 128     /* rows in conflict (rank lost) have missed their targets for 10
                                           steps in a row (diagnostics.infeasible_steps): the tightened
                                           set is empty here */
+#define @UNAME@_WARN_PLANT_MISMATCH 256 /* the measured rows missed the map's prediction by more than
+                                          params.mismatch_tolerance on params.mismatch_steps steps in a
+                                          row: the plant is not the declared model (actuator, integrator) */
 #define @UNAME@_ERR_NULL_ARGUMENT (-1)  /* a required pointer was NULL (diagnostics.bad_argument) */
 #define @UNAME@_ERR_NOT_INITIALISED (-2) /* @NAME@_step before @NAME@_init */
 #define @UNAME@_ERR_NONFINITE_INPUT (-3) /* an input holds NaN or inf (diagnostics.bad_argument) */
@@ -87,9 +90,6 @@ extern "C" {
                                           (diagnostics.bad_argument: its @UNAME@_PARAM_* number) */
 #define @UNAME@_ERR_ACTION_RANGE (-8)   /* params.strict_actions: alpha is outside [-1, 1] */
 #define @UNAME@_ERR_INFEASIBLE (-9)     /* @NAME@_set_offsets: no point of the set under the new offsets
-#define @UNAME@_WARN_PLANT_MISMATCH 256 /* the measured rows missed the map's prediction by more than
-                                          params.mismatch_tolerance on params.mismatch_steps steps in a
-                                          row: the plant is not the declared model (actuator, integrator) */
                                           was found from the current state (refused, old offsets kept);
                                           @NAME@_step with params.strict: as @UNAME@_WARN_INFEASIBLE */
 
