@@ -101,6 +101,10 @@ class ControllerSource:
             offset += self.map.nnz_out(i)
         self.n_out = offset
 
+    def key(self) -> tuple:
+        """Everything the files are written from: equal keys, equal C."""
+        return self.manifold.build_key(), self.level, self.discretisation, self.name, self.delay
+
     @functools.cached_property
     def functions(self) -> list[ca.Function]:
         """The Functions the step calls, under their C names (traced only when C is written)."""
@@ -408,7 +412,7 @@ _libraries: dict[tuple, Path] = {}
 
 def _compile(source: ControllerSource, directory=None) -> Path:
     """The step's shared library: generated into a staging folder, cached by the hash of its sources."""
-    key = (source.manifold.build_key(), source.level, source.discretisation, source.name)
+    key = source.key()
     if directory is None and key in _libraries and _libraries[key].is_file():
         return _libraries[key]
     staging = Path(directory) if directory else cache_dir() / "staging" / f"controller-{os.getpid()}"

@@ -93,21 +93,16 @@ def test_under_the_declared_actuator_the_noise_free_rows_hold_at_every_sample(ca
     assert blind.diagnostics["plant_mismatches"] > 0 and layer.diagnostics["plant_mismatches"] == 0
 
 
-# Known open bug (issue 22): since the rebase onto the low-rank kernels, the QP-on-compiled-step and the
-# continuity changes, the C step with a Delay at the velocity level commands differently from the
-# interpreted map from the first step (1e-4, up to 1.08 later). Strict: the test fails once it is fixed.
-_DELAY_AT_VELOCITY_BUG = pytest.mark.xfail(strict=True, reason="C step with a Delay at the velocity level differs "
-                                           "from the interpreted map (issue 22, open)")
-
-
 @needs_cc
-@pytest.mark.parametrize("case", [pytest.param(c, marks=_DELAY_AT_VELOCITY_BUG) if c in ("delay", "lag+delay") else c
-                                  for c in ACTUATORS])
+@pytest.mark.parametrize("case", list(ACTUATORS))
 def test_the_compiled_step_predicts_through_the_actuator_as_python_does(case):
     """Each layer in closed loop with its own plant, from the same start, with the same actions. At the
     acceleration level for fewer steps: whole rollouts there part on round-off where a slack lands on zero,
     with or without an actuator (issue 22 item 9)."""
     actuator, level = ACTUATORS[case]
+    # The same system's library without the actuator, loaded first: the process's library cache must not
+    # hand it to the layer with one (a delay sizes the pending commands, compiled in).
+    ro.SafetyLayer(arm_set().tighten(0.99, "cvar"), DT, level=level, compiled=True)
     steps = 600 if level == "velocity" else 120
     python, _, _, _ = _rollout(actuator, level, compiled=False, steps=steps)
     c, worst, _, layer = _rollout(actuator, level, compiled=True, steps=steps)
