@@ -53,7 +53,8 @@ def main():
     print(f"delay {fit.delay} samples; rate per joint {fit.rate}; time constants {fit.time_constant} s")
     print(f"R^2 {fit.r_squared:.4f}; one-step residual std per joint {fit.residual_std} rad/s")
     print("squared residual by delay:", {d: f"{r:.3g}" for d, r in fit.residuals.items()})
-    print(f"declare: actuator = {fit.actuator!r}   (roscom verify ... --lag {float(np.mean(fit.rate)):.3f}"
+    rates = ",".join(f"{r:.4f}" for r in np.atleast_1d(fit.rate))  # per joint: a mean would declare another plant
+    print(f"declare: actuator = {fit.actuator!r}   (roscom verify ... --lag {rates}"
           f"{f' --delay {fit.delay}' if fit.delay else ''})")
 
 
