@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 from scipy.stats import beta
 
-from .errors import DefaultOptionsWarning, InvalidParameterError
+from .errors import DefaultOptionsWarning, InvalidParameterError, PlantMismatchWarning
 from .manifold import ConstraintManifold
 from .plant_task import DECLARED, PlantTask
 from .system_file import System
@@ -202,36 +202,47 @@ def verify(env: SafeActionWrapper, policy="random", steps: int = 100_000, seed: 
     rows_fn = m.functions["constraint_rows"]
     p_key = "p_measured" if getattr(env, "parameters", "nominal") == "measured" else "p_nominal"
     mismatches, seen = 0, 0
-    obs, _ = env.reset(seed=seed)
-    for _ in range(int(steps)):
-        obs, _, terminated, truncated, info = env.step(act(obs))
-        flagged = layer.diagnostics["plant_mismatches"]
-        mismatches, seen = mismatches + flagged - seen, flagged
-        if predicts:
-            # The map's rows at the next sample, as it predicted them (against its own, margin-tightened offsets).
-            forecast = layer.outputs["e_next"]
-            for name, rows_of in slack_rows.items():
-                if rows_of:
-                    ahead = float(forecast[rows_of].max())
-                    if ahead > ROUND_OFF:
-                        binding[name] += 1
-                        predicted_worst[name] = max(predicted_worst[name], ahead)
-        values = info["constraints"]
-        state = env.task.manifold_state()
-        rows = np.asarray(rows_fn(state["q"], state["x"], state[p_key], m.offsets)).ravel()
-        for name, (kind, limit) in limits.items():
-            excess = values[name] if kind == "inequality" else abs(values[name]) - limit
-            if excess > 0.0:
-                counts[name] += 1
-                worst[name] = max(worst[name], float(excess))
-            if slack_rows[name]:
-                nominal = float(rows[slack_rows[name]].max())
-                if nominal > ROUND_OFF:
-                    nominal_counts[name] += 1
-                    nominal_worst[name] = max(nominal_worst[name], nominal)
-        if terminated or truncated:
-            obs, _ = env.reset()
-            seen = 0
+    # The layer warns once an episode when the plant departs from its model; a run of many episodes
+    # passes on the first such warning only (the report counts the steps), and each other warning once.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        obs, _ = env.reset(seed=seed)
+        for _ in range(int(steps)):
+            obs, _, terminated, truncated, info = env.step(act(obs))
+            flagged = layer.diagnostics["plant_mismatches"]
+            mismatches, seen = mismatches + flagged - seen, flagged
+            if predicts:
+                # The map's rows at the next sample, as it predicted them (against its own, margin-tightened offsets).
+                forecast = layer.outputs["e_next"]
+                for name, rows_of in slack_rows.items():
+                    if rows_of:
+                        ahead = float(forecast[rows_of].max())
+                        if ahead > ROUND_OFF:
+                            binding[name] += 1
+                            predicted_worst[name] = max(predicted_worst[name], ahead)
+            values = info["constraints"]
+            state = env.task.manifold_state()
+            rows = np.asarray(rows_fn(state["q"], state["x"], state[p_key], m.offsets)).ravel()
+            for name, (kind, limit) in limits.items():
+                excess = values[name] if kind == "inequality" else abs(values[name]) - limit
+                if excess > 0.0:
+                    counts[name] += 1
+                    worst[name] = max(worst[name], float(excess))
+                if slack_rows[name]:
+                    nominal = float(rows[slack_rows[name]].max())
+                    if nominal > ROUND_OFF:
+                        nominal_counts[name] += 1
+                        nominal_worst[name] = max(nominal_worst[name], nominal)
+            if terminated or truncated:
+                obs, _ = env.reset()
+                seen = 0
+    passed_on = set()
+    for w in caught:
+        key = (w.category,) if issubclass(w.category, PlantMismatchWarning) else \
+            (w.category, str(w.message), w.filename, w.lineno)
+        if key not in passed_on:
+            passed_on.add(key)
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     n = int(steps)
     return [ConstraintReport(name, kind, n, int(counts[name]), counts[name] / n,
                              clopper_pearson_upper(int(counts[name]), n), 1.0 - m.eta[name], worst[name],

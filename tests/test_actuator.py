@@ -171,6 +171,17 @@ def test_a_system_file_declares_its_actuator(tmp_path):
     assert not blind.kept and "noise-free" in blind.reasons[-1]
 
 
+def test_verify_passes_on_one_mismatch_warning_for_many_episodes():
+    """The layer warns once an episode; verify's run of several episodes says it once and counts the steps."""
+    system = load_system(DISC)
+    system.plant = ro.FirstOrderLag(0.7)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = verify_system(system, policy="boundary", steps=400, seed=0, max_episode_steps=100)[0]
+    assert len([w for w in caught if issubclass(w.category, PlantMismatchWarning)]) == 1
+    assert report.plant_mismatch_steps > 300  # nearly every step of the 4 episodes, counted
+
+
 @needs_cc
 def test_a_controller_with_a_declared_actuator_builds_clean(tmp_path):
     path = tmp_path / "disc_delay.py"
