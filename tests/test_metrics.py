@@ -1,4 +1,4 @@
-"""Metrics: J, R, c_avg, c_max and violation rate of hand-made episodes, and metrics.csv cut back for a resume."""
+"""Metrics: J, R, c_avg, c_max, violation and success rates of hand-made episodes, and metrics.csv cut back for a resume."""
 import numpy as np
 import pytest
 
@@ -65,6 +65,33 @@ def test_run_episode_reads_rewards_and_costs_from_the_env():
     assert (m["R"], m["c_max"], m["episode_length"]) == (pytest.approx(3.0), pytest.approx(0.2), 3)
     assert m["c_avg"] == pytest.approx(0.2 / 3)
     assert m["violation_rate"] == pytest.approx(1 / 3)
+
+
+class _GoalEnv(_ScriptedEnv):
+    """The scripted episode, reporting ``is_success`` as goal-reaching tasks do: reached on the odd episodes."""
+
+    episodes = 0
+
+    def reset(self, seed=None):
+        _GoalEnv.episodes += 1
+        return super().reset(seed)
+
+    def step(self, action):
+        obs, r, terminated, truncated, info = super().step(action)
+        # only the last step's flag counts: an earlier True must not make the episode a success
+        return obs, r, terminated, truncated, {**info, "is_success": (self.t < 3) == (_GoalEnv.episodes % 2 == 0)}
+
+
+def test_success_is_the_last_steps_flag_and_its_rate_counts_only_reporting_episodes():
+    _GoalEnv.episodes = 0
+    env, policy = _GoalEnv(), (lambda obs: np.zeros(1))
+    episodes = [run_episode(env, policy, gamma=0.9) for _ in range(3)]
+    assert [e["success"] for e in episodes] == [1.0, 0.0, 1.0]
+    silent = run_episode(_ScriptedEnv(), policy, gamma=0.9)
+    assert np.isnan(silent["success"])
+    m = aggregate(episodes + [silent])
+    assert m["success_rate"] == pytest.approx(2 / 3) and m["successes"] == 2
+    assert np.isnan(aggregate([silent])["success_rate"])
 
 
 def test_metrics_resume_drops_newer_rows_and_a_torn_line(tmp_path):

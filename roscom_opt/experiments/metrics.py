@@ -7,11 +7,14 @@ Per episode (:func:`episode_metrics`):
 - ``c_avg``: mean per-step cost ``info["cost"]`` of the episode (the paper's c_avg);
 - ``c_max``: largest per-step cost;
 - ``violation_rate``: fraction of steps with a violation (see :func:`step_violation`);
-- ``episode_length``: number of steps.
+- ``episode_length``: number of steps;
+- ``success``: 1 or 0 where the task reports ``info["is_success"]`` at the episode's last step (the
+  goal-reaching tasks of panda-gym and gymnasium-robotics), NaN where it does not.
 
 Over several episodes (:func:`aggregate`) J, R, c_avg and the length are averaged
-over episodes, c_max is the maximum over all steps and the violation rate is pooled
-over all steps.
+over episodes, c_max is the maximum over all steps, the violation rate is pooled
+over all steps, and the success rate is the share of episodes that report success
+(``successes`` of them; NaN for a task that reports none).
 
 A step *violates* when any inequality constraint the task reports in
 ``info["constraints"]`` is positive at the true noisy draw (for the circle:
@@ -43,12 +46,13 @@ EPOCH_COLUMNS = (
 INTEGER_COLUMNS = ("epoch", "env_steps", "eval_episodes", "train_episodes")
 
 #: Keys of one evaluation (``summary.json``, ``evaluation.json``).
-EVAL_KEYS = ("J", "R", "c_avg", "c_max", "violation_rate", "episode_length", "episodes", "J_std", "c_avg_std")
+EVAL_KEYS = ("J", "R", "c_avg", "c_max", "violation_rate", "episode_length", "episodes", "J_std", "c_avg_std",
+             "success_rate", "successes")
 
 
 def episode_metrics(rewards: Sequence[float], costs: Sequence[float], violations: Sequence[bool] | None = None,
-                    gamma: float = 0.99) -> dict[str, float]:
-    """J, R, c_avg, c_max, violation rate and length of one episode."""
+                    gamma: float = 0.99, success: bool | None = None) -> dict[str, float]:
+    """J, R, c_avg, c_max, violation rate, length and (where the task says) success of one episode."""
     r = np.asarray(rewards, dtype=float).ravel()
     c = np.asarray(costs, dtype=float).ravel()
     v = np.zeros(len(c), dtype=bool) if violations is None else np.asarray(violations, dtype=bool).ravel()
@@ -59,7 +63,7 @@ def episode_metrics(rewards: Sequence[float], costs: Sequence[float], violations
     if n == 0:
         nan = float("nan")
         return {"J": nan, "R": nan, "c_avg": nan, "c_max": nan, "violation_rate": nan, "episode_length": 0,
-                "violations": 0}
+                "violations": 0, "success": nan}
     return {
         "J": float(np.sum(r * gamma ** np.arange(n))),
         "R": float(r.sum()),
@@ -68,6 +72,7 @@ def episode_metrics(rewards: Sequence[float], costs: Sequence[float], violations
         "violation_rate": float(v.mean()),
         "episode_length": n,
         "violations": int(v.sum()),
+        "success": float("nan") if success is None else float(bool(success)),
     }
 
 
@@ -77,10 +82,11 @@ def aggregate(episodes: Iterable[dict]) -> dict[str, float]:
     if not eps:
         nan = float("nan")
         return {"J": nan, "R": nan, "c_avg": nan, "c_max": nan, "violation_rate": nan, "episode_length": nan,
-                "episodes": 0, "J_std": nan, "c_avg_std": nan}
+                "episodes": 0, "J_std": nan, "c_avg_std": nan, "success_rate": nan, "successes": 0}
     steps = sum(e["episode_length"] for e in eps)
     J = np.array([e["J"] for e in eps])
     c_avg = np.array([e["c_avg"] for e in eps])
+    reported = [e["success"] for e in eps if not math.isnan(e.get("success", math.nan))]
     return {
         "J": float(J.mean()),
         "R": float(np.mean([e["R"] for e in eps])),
@@ -91,6 +97,8 @@ def aggregate(episodes: Iterable[dict]) -> dict[str, float]:
         "episodes": len(eps),
         "J_std": float(J.std()),
         "c_avg_std": float(c_avg.std()),
+        "success_rate": float(np.mean(reported)) if reported else float("nan"),
+        "successes": int(sum(reported)),
     }
 
 
@@ -121,7 +129,7 @@ def run_episode(env, policy: Callable[[np.ndarray], np.ndarray], gamma: float, s
                 violation_names: Sequence[str] | None = None, max_steps: int = 1_000_000) -> dict[str, float]:
     """Roll out one episode of ``policy(obs) -> action`` and return its :func:`episode_metrics`."""
     obs, _ = env.reset(seed=seed)
-    rewards, costs, violations = [], [], []
+    rewards, costs, violations, info = [], [], [], {}
     for _ in range(max_steps):
         obs, reward, terminated, truncated, info = env.step(policy(obs))
         rewards.append(float(reward))
@@ -129,7 +137,7 @@ def run_episode(env, policy: Callable[[np.ndarray], np.ndarray], gamma: float, s
         violations.append(step_violation(info, violation_names))
         if terminated or truncated:
             break
-    return episode_metrics(rewards, costs, violations, gamma)
+    return episode_metrics(rewards, costs, violations, gamma, success=info.get("is_success"))
 
 
 def evaluate_model(model, env, episodes: int, gamma: float, seed: int | None = None,
