@@ -19,7 +19,10 @@ import casadi as ca
 from . import kernels
 from .errors import CodegenError, CompilerNotFoundError, UnsafePathError
 
-CFLAGS = ("-O2", "-fPIC", "-shared")
+# -fno-semantic-interposition: a library's calls of its own helpers (CasADi's casadi_sq, casadi_fmax,
+# ...) bind inside it and are inlined, rather than going through the PLT as calls that another
+# library could replace.
+CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-semantic-interposition")
 
 
 _C_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
@@ -140,12 +143,12 @@ def compile_functions(functions: dict[str, ca.Function], name: str = "roscom_man
                       directory=None) -> dict[str, ca.Function]:
     """Generate, compile and load ``functions``; reuse a cached library with the same source.
 
-    The cache key is the hash of the generated C, so a changed constraint or a
-    new casadi version compiles afresh and a stale library is never loaded.
+    The cache key is the hash of the generated C and the compiler's flags, so a changed constraint,
+    a new casadi version or other flags compile afresh and a stale library is never loaded.
     """
     staging = Path(directory) if directory else cache_dir() / "staging" / f"{os.getpid()}"
     source = generate(functions.values(), staging, name)
-    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    digest = hashlib.sha256(source.read_bytes() + repr(CFLAGS).encode()).hexdigest()[:16]
     target_dir = (Path(directory) if directory else cache_dir() / digest)
     target_dir.mkdir(parents=True, exist_ok=True)
     library = target_dir / f"{name}.so"

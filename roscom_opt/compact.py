@@ -296,6 +296,24 @@ def _lowrank_solve(m: int, n: int, k: int, project: bool) -> ca.Function:
                             [ca.vertcat(*xs), r], names, ["X", "UtX"])
 
 
+@lru_cache(maxsize=None)
+def _if_damped(factor: ca.Function) -> ca.Function:
+    """(flag, operands..., damping, undamped factor) -> the damped factor where the flag is set, else the undamped.
+
+    A switch of its own over explicit operands: ``ca.if_else(..., True)`` would make each branch a
+    Function of the map's free inputs, and its untaken branch recompute the rows, their Jacobian and
+    the undamped factor that the map has already computed.
+    """
+    operands = [ca.MX.sym(factor.name_in(i), factor.sparsity_in(i)) for i in range(factor.n_in())]
+    undamped = ca.MX.sym("undamped", factor.sparsity_out(0))
+    inputs, names = operands + [undamped], [factor.name_in(i) for i in range(factor.n_in())] + ["undamped"]
+    # Not named after the factor: a name with the kernels' prefix would be taken for a kernel.
+    size = "_".join(str(factor.nnz_in(i)) for i in range(factor.n_in()))
+    damped = ca.Function(f"damped_factor_{size}", inputs, [factor(*operands)[0]], names, ["L"])
+    kept = ca.Function(f"undamped_factor_{size}", inputs, [undamped], names, ["L"])
+    return ca.Function.if_else(f"if_damped_{size}", damped, kept)
+
+
 class CompactPseudoInverse:
     """:class:`~roscom_opt.tangent.DampedPseudoInverse`, the same rule, as calls of Functions emitted once.
 
@@ -305,7 +323,7 @@ class CompactPseudoInverse:
     (:mod:`roscom_opt.kernels`); otherwise as a dense ``m x m`` matrix.
 
     ``J J^T + 0 I`` is ``J J^T`` to the bit, so at full rank (no damping) the damped factor *is*
-    the undamped one: it is computed only where the damping is on (a short-circuit ``if_else``),
+    the undamped one: it is computed only where the damping is on (a switch, ``_if_damped``),
     with the same numbers as computing it always.
     """
 
@@ -320,16 +338,16 @@ class CompactPseudoInverse:
             if len(set(columns)) != len(columns) or len(set(self._E.sparsity().row())) != len(columns):
                 raise ValueError("the slack columns of J must hold one entry per row and column")
             d = ca.densify(ca.sum2(self._E * self._E))
-            factor = lambda damp: _lowrank_factor(m, nq)(self._UT, d, damp)  # noqa: E731
+            factor, operands = _lowrank_factor(m, nq), (self._UT, d)
         else:
             self._key = _key(J.sparsity())
-            factor = lambda damp: _gram_factor(self._key)(J, damp)  # noqa: E731
+            factor, operands = _gram_factor(self._key), (J,)
         if damping is None:
-            undamped, self.smallest_pivot = factor(0.0)
+            undamped, self.smallest_pivot = factor(*operands, 0.0)
             damping = ca.fmax(0.0, rank_tol ** 2 - self.smallest_pivot ** 2)
-            self._L = ca.if_else(damping > 0, factor(damping)[0], undamped, True)
+            self._L = _if_damped(factor)(damping > 0, *operands, damping, undamped)
         else:
-            self._L = factor(damping)[0]
+            self._L = factor(*operands, damping)[0]
         self.damping = damping
 
     def at(self, J: ca.MX) -> "CompactPseudoInverse":

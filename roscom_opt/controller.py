@@ -32,7 +32,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .codegen import CodegenError, cache_dir, check_name, compile_shared, generate, inside
+from .codegen import CFLAGS, CodegenError, cache_dir, check_name, compile_shared, generate, inside
 from .errors import InvalidParameterError
 
 TEMPLATES = Path(__file__).with_name("templates")
@@ -417,7 +417,7 @@ def _compile(source: ControllerSource, directory=None) -> Path:
         return _libraries[key]
     staging = Path(directory) if directory else cache_dir() / "staging" / f"controller-{os.getpid()}"
     files = source.write_step(staging, "roscom_opt.SafetyLayer")
-    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(files))).hexdigest()[:16]
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(files)) + repr(CFLAGS).encode()).hexdigest()[:16]
     target = Path(directory) if directory else cache_dir() / digest
     target.mkdir(parents=True, exist_ok=True)
     library = target / f"lib{source.name}.so"

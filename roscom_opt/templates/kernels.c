@@ -166,6 +166,26 @@ static void rk_polar_product_RK_SIZES(const casadi_real* a, const casadi_real* b
   }
 }
 
+/* g = R^T R for R (nz x k) held row by row: the lower triangle as a sum of outer products of its
+ * rows, mirrored (each entry summed in the order of the rows, as the full product sums it). */
+static void rk_polar_gram_RK_SIZES(const casadi_real* rows, casadi_real* g) {
+  enum { nz = RK_NZ, k = RK_K };
+  casadi_real lower[k * (k + 1) / 2];
+  int i, j, a, at;
+  for (i = 0; i < k * (k + 1) / 2; ++i) lower[i] = 0.0;
+  for (a = 0; a < nz; ++a) {
+    const casadi_real* ra = rows + a * k;
+    at = 0;
+    RK_UNROLL
+    for (j = 0; j < k; ++j) {
+      RK_UNROLL
+      for (i = j; i < k; ++i) lower[at++] += ra[i] * ra[j];
+    }
+  }
+  at = 0;
+  for (j = 0; j < k; ++j)
+    for (i = j; i < k; ++i) g[j * k + i] = g[i * k + j] = lower[at++];
+}
 
 static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { nz = RK_NZ, k = RK_K, iterations = RK_IT };
@@ -178,15 +198,7 @@ static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
     RK_UNROLL
     for (j = 0; j < k; ++j) rows[a * k + j] = x[(long)j * nz + a];
   }
-  for (i = 0; i < k * k; ++i) g[i] = 0.0;
-  for (a = 0; a < nz; ++a) {
-    const casadi_real* ra = rows + a * k;
-    RK_UNROLL
-    for (j = 0; j < k; ++j) {
-      RK_UNROLL
-      for (i = 0; i < k; ++i) g[j * k + i] += ra[i] * ra[j];
-    }
-  }
+  rk_polar_gram_RK_SIZES(rows, g);
   for (i = 0; i < k * k; ++i) p[i] = 0.0;
   for (i = 0; i < k; ++i) p[i * k + i] = 1.0;
   for (it = 0; it < iterations; ++it) {
@@ -198,14 +210,14 @@ static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
     rk_polar_product_RK_SIZES(g, mm, tmp); /* G = M (G M) */
     rk_polar_product_RK_SIZES(mm, tmp, g);
   }
-  for (j = 0; j < k; ++j) { /* N = X P, column by column */
+  for (j = 0; j < k; ++j) { /* N = X P, entry by entry, summed over a in order in a register */
     casadi_real* col = out + (long)j * nz;
-    for (i = 0; i < nz; ++i) col[i] = 0.0;
-    RK_UNROLL
-    for (a = 0; a < k; ++a) {
-      const casadi_real* xa = x + (long)a * nz;
-      casadi_real pa = p[j * k + a];
-      for (i = 0; i < nz; ++i) col[i] += xa[i] * pa;
+    const casadi_real* pj = p + j * k;
+    for (i = 0; i < nz; ++i) {
+      casadi_real acc = 0.0;
+      RK_UNROLL
+      for (a = 0; a < k; ++a) acc += x[(long)a * nz + i] * pj[a];
+      col[i] = acc;
     }
   }
   /* the defect from N^T N, accumulated as G was */
@@ -213,15 +225,7 @@ static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
     RK_UNROLL
     for (j = 0; j < k; ++j) rows[a * k + j] = out[(long)j * nz + a];
   }
-  for (i = 0; i < k * k; ++i) g[i] = 0.0;
-  for (a = 0; a < nz; ++a) {
-    const casadi_real* ra = rows + a * k;
-    RK_UNROLL
-    for (j = 0; j < k; ++j) {
-      RK_UNROLL
-      for (i = 0; i < k; ++i) g[j * k + i] += ra[i] * ra[j];
-    }
-  }
+  rk_polar_gram_RK_SIZES(rows, g);
   for (j = 0; j < k; ++j)
     for (i = 0; i < k; ++i) defect = fmax(defect, fabs(g[j * k + i] - (i == j)));
   if (res[1]) res[1][0] = defect;

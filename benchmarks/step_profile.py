@@ -1,0 +1,178 @@
+"""Where the compiled ``SafetyLayer.command`` spends its time, part by part (issue 19's systems).
+
+For each system of ``qp_anchor.py`` (default: the KUKA scenes with 64 and 100 rows and the 7 x 35
+chain), at the velocity level with the discrete map, as ``qp_anchor.py`` runs it:
+
+- ``command`` and ``step`` are medians of interleaved calls, in this process: the layer's command,
+  and the compiled step alone (one foreign call, no staging); their difference is the Python side
+  of ``SafetyLayer.command`` (staging the action and the state, the ctypes call, the returned copy);
+- the step's parts come from ``perf record -e cpu-clock:u`` on a child process that runs the same
+  steps: the CPU time of each symbol of the layer's library (and of libm, which only the step calls
+  in the loop), per step. CasADi's internal Functions (``casadi_fN``) are named after the Function
+  they implement, read from the generated C. The parts:
+
+  - ``factor``: the low-rank (or dense) factorisations of ``J J^T`` (the map's, the chord's);
+  - ``solves``: the correction's and the chord iterations' solves with one right-hand side;
+  - ``projection``: ``N_prev - J^+ J N_prev``; ``polar``: the basis' Newton-Schulz steps;
+  - ``rows e``, ``Jacobian``: the user's rows and their Jacobian (CasADi SX, as generated);
+  - ``map glue``: the map's own MX body (element-wise loops over the rows, calls, copies) and
+    CasADi's helpers (``casadi_mtimes``, ``casadi_copy``, ...); ``other Functions``: the rest of
+    its internal Functions (box share, switches);
+  - ``controller``: ``templates/controller.c`` around the map (checks, carry, copies);
+  - ``libm``: sin, cos, sqrt, fmax.
+
+  The parts are CPU time under the profiler (sampling and the load slow the child down), so they
+  add up to more than the medians; read them as shares of the step.
+
+Needs ``perf`` (Linux, ``perf_event_paranoid`` <= 2); without it the table has the medians only.
+
+    python benchmarks/step_profile.py [--systems kuka64,kuka100,7x35] [--steps 5000] [--quick] [--out ...]
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import re  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+
+import roscom_opt as ro  # noqa: E402
+from _common import parser, stats, write_json  # noqa: E402
+from qp_anchor import DT, V_MAX, build  # noqa: E402
+from roscom_opt.controller import CompiledStep, ControllerSource  # noqa: E402
+
+SYSTEMS = "kuka64,kuka100,7x35"
+PARTS = ("factor", "solves", "projection", "polar", "rows e", "Jacobian", "map glue", "other Functions",
+         "controller", "libm")
+# A generated Function's signature comment, then its definition.
+_SIGNATURE = re.compile(r"/\* (\w+):\([^\n]*\n(?:static )?int casadi_(f\d+)\(")
+
+
+def layer_for(name: str):
+    m, q0 = build(name)
+    layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
+    layer.reset(q0)
+    return m, q0, layer
+
+
+def run_steps(layer, q0, steps: int, seed: int = 0, alone: bool = True) -> dict:
+    """``steps`` commands along a random-action trajectory, each followed by the same step as one foreign call
+    (``alone``; else the commands only)."""
+    rng = np.random.default_rng(seed)
+    c, ptr = layer._c, layer._pointers
+    clock = time.perf_counter_ns
+    command, step = np.empty(steps), np.empty(steps)
+    q = q0.copy()
+    for i in range(steps):
+        alpha = rng.uniform(-1, 1, layer.action_dim)
+        t = clock()
+        u = layer.command(alpha, q)
+        command[i] = clock() - t
+        if alone:
+            t = clock()
+            c.step(ptr["alpha"], ptr["q"], None, None, None, None, ptr["command"])
+            step[i] = clock() - t
+        q = q + DT * u
+    return {"command": stats(command / 1e3), "step": stats(step / 1e3)}
+
+
+def function_names(m) -> dict[str, str]:
+    """``fN`` -> the name of the Function that CasADi's ``casadi_fN`` implements, from the generated C."""
+    with tempfile.TemporaryDirectory() as tmp:
+        ControllerSource(m, "velocity", "discrete", CompiledStep.NAME).write_step(Path(tmp), "step_profile")
+        text = (Path(tmp) / f"{CompiledStep.NAME}_functions.c").read_text()
+    return {symbol: name for name, symbol in _SIGNATURE.findall(text)}
+
+
+def part_of(dso: str, symbol: str, names: dict[str, str]) -> str | None:
+    """The part a sampled symbol belongs to, None outside the step."""
+    if dso.startswith("libm"):
+        return "libm"
+    if not dso.startswith("lib" + CompiledStep.NAME):
+        return None
+    symbol = symbol.split("@")[0].split(".")[0]
+    if symbol.startswith("rk_lowrank_factor") or "chol" in symbol:
+        return "factor"
+    if symbol.startswith(("rk_lowrank_solve", "pinv_apply")):
+        return "solves"
+    if symbol.startswith(("rk_lowrank_project", "project")):
+        return "projection"
+    if symbol.startswith(("rk_polar", "polar")):
+        return "polar"
+    prefix = CompiledStep.NAME + "_"
+    if symbol.startswith(prefix + "_f"):
+        name = names.get(symbol[len(prefix) + 1:], "")
+        return {"e": "rows e", "jacobians": "Jacobian"}.get(name) or part_of(dso, name, names) or "other Functions"
+    if symbol.startswith(prefix + "discrete_velocity_map") or symbol.startswith(prefix + "_"):
+        return "map glue"  # the map's body (casadi_f0, inlined in its entry point) and CasADi's helpers
+    return "controller"
+
+
+def profile(name: str, steps: int, names: dict[str, str]) -> dict[str, float] | None:
+    """Microseconds of CPU time per step in each part, by ``perf record`` of a child that runs the steps."""
+    perf = shutil.which("perf")
+    if perf is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "perf.data"
+        child = [sys.executable, __file__, "--child", name, "--steps", str(steps)]
+        done = subprocess.run([perf, "record", "-q", "-e", "cpu-clock:u", "-F", "5000", "-o", str(data), "--", *child],
+                              capture_output=True, text=True)
+        if done.returncode != 0:
+            print(f"perf record failed: {done.stderr[-500:]}")
+            return None
+        report = subprocess.run([perf, "report", "-i", str(data), "--stdio", "--no-children", "--sort", "dso,symbol",
+                                 "--percent-limit", "0"], capture_output=True, text=True).stdout
+    total = float(re.search(r"Event count \(approx\.\): (\d+)", report)[1])  # ns of CPU time
+    parts = dict.fromkeys(PARTS, 0.0)
+    for line in report.splitlines():
+        found = re.match(r"\s*([\d.]+)%\s+(\S+)\s+\[\.\]\s+(\S+)", line)
+        if found:
+            part = part_of(found[2], found[3], names)
+            if part is not None:
+                parts[part] += float(found[1]) / 100 * total / steps / 1e3
+    return parts
+
+
+def child(name: str, steps: int) -> None:
+    _, q0, layer = layer_for(name)
+    times = run_steps(layer, q0, steps, alone=False)
+    print(f"profiled: {steps} commands, median {times['command']['median_us']:.1f} us")
+
+
+def main(argv=None):
+    ap = parser(__doc__, 5000)
+    ap.add_argument("--systems", default=SYSTEMS, help=f"comma-separated (default {SYSTEMS})")
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # the profiled process
+    args = ap.parse_args(argv)
+    if args.child:
+        return child(args.child, args.steps)
+    systems = ["7x35"] if args.quick else args.systems.split(",")
+    steps = 200 if args.quick else args.steps
+    results = {}
+    print(f"{'system':8s} {'rows':>4s} {'command':>8s} {'step':>7s} {'Python':>7s} "
+          + " ".join(f"{p:>10s}" for p in PARTS) + f" {'sum':>7s}   (us a step; parts: CPU time by perf)")
+    for name in systems:
+        m, q0, layer = layer_for(name)
+        times = run_steps(layer, q0, steps)
+        parts = profile(name, steps, function_names(m))
+        command, step = times["command"]["median_us"], times["step"]["median_us"]
+        results[name] = dict(times, rows=m.n_rows, joints=m.nq, parts=parts, python_us=command - step)
+        shown = " ".join(f"{parts[p]:10.1f}" for p in PARTS) + f" {sum(parts.values()):7.1f}" if parts else "(no perf)"
+        print(f"{name:8s} {m.n_rows:4d} {command:8.1f} {step:7.1f} {command - step:7.1f} {shown}", flush=True)
+    write_json("step_profile", results, args.out, argv)
+
+
+if __name__ == "__main__":
+    main()
