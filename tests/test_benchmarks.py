@@ -201,6 +201,20 @@ def test_qp_anchor(tmp_path):
     assert res["dgemm_gflops_before"] > 0 and "cmd/DAQP" in out
 
 
+def test_step_profile(tmp_path):
+    """The medians of the command and of the step alone; the step's parts by perf where it can profile."""
+    res, out = _run("step_profile", tmp_path, timeout=900)
+    entry = res["7x35"]
+    for key in ("command", "step"):
+        _finite_stats(entry[key])
+    assert entry["rows"] == 35 and isinstance(entry["python_us"], float)
+    parts = entry["parts"]
+    if parts is not None:  # None without perf (or where perf may not sample this process)
+        assert set(parts) >= {"factor", "solves", "projection", "polar", "map glue"}
+        assert all(v >= 0 for v in parts.values()) and sum(parts.values()) > 0
+    assert "Python" in out
+
+
 def test_map_profile(tmp_path):
     res, _ = _run("map_profile", tmp_path)
     arm = res["arm7"]["instructions"]
