@@ -26,7 +26,15 @@ chain), at the velocity level with the discrete map, as ``qp_anchor.py`` runs it
 
 Needs ``perf`` (Linux, ``perf_event_paranoid`` <= 2); without it the table has the medians only.
 
-    python benchmarks/step_profile.py [--systems kuka64,kuka100,7x35] [--steps 5000] [--quick] [--out ...]
+``--before CHECKOUT`` (the root of another checkout of the package, say ``git worktree add /tmp/before
+COMMIT``) builds that checkout's library of each system in a child process and loads it beside this
+one's, into a second layer of this package (the library lays out its workspace, but both must have this
+``controller.h``'s parameters and diagnostics): their commands
+are timed interleaved on the same states, in one process, so that the load hits both alike, and the
+largest difference of their commands is printed (0 where the change kept the bits).
+
+    python benchmarks/step_profile.py [--systems kuka64,kuka100,7x35] [--steps 5000] [--before CHECKOUT]
+                                      [--quick] [--out ...]
 """
 from __future__ import annotations
 
@@ -151,9 +159,51 @@ def child(name: str, steps: int) -> None:
     print(f"profiled: {steps} commands, median {times['command']['median_us']:.1f} us")
 
 
+_BUILD_BEFORE = """
+import sys
+sys.path.insert(0, {bench!r})
+import roscom_opt as ro
+from qp_anchor import DT, V_MAX, build
+from roscom_opt.controller import CompiledStep
+m, q0 = build({name!r})
+layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
+CompiledStep(m, "velocity", "discrete", layer.step_options(), directory={directory!r})
+"""
+
+
+def against(name: str, checkout: Path, steps: int, seed: int = 0) -> dict:
+    """This checkout's command and ``checkout``'s library's, interleaved on the same states (see ``--before``)."""
+    m, q0, layer = layer_for(name)
+    with tempfile.TemporaryDirectory() as tmp:
+        code = _BUILD_BEFORE.format(bench=str(Path(__file__).resolve().parent), name=name, directory=tmp)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(checkout), os.environ.get("PYTHONPATH", "")]))
+        subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True)
+        earlier = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
+        step = CompiledStep(m, "velocity", "discrete", earlier.step_options(), directory=tmp)
+        earlier._c = step
+        earlier._bind_compiled_step()
+        earlier.reset(q0)
+        rng = np.random.default_rng(seed)
+        clock = time.perf_counter_ns
+        now, then = np.empty(steps), np.empty(steps)
+        q, difference = q0.copy(), 0.0
+        for i in range(steps):
+            alpha = rng.uniform(-1, 1, layer.action_dim)
+            t = clock()
+            u = layer.command(alpha, q)
+            now[i] = clock() - t
+            t = clock()
+            u_before = earlier.command(alpha, q)
+            then[i] = clock() - t
+            difference = max(difference, float(np.abs(u - u_before).max()))
+            q = q + DT * u
+    return {"command": stats(now / 1e3), "before": stats(then / 1e3), "max_command_difference": difference}
+
+
 def main(argv=None):
     ap = parser(__doc__, 5000)
     ap.add_argument("--systems", default=SYSTEMS, help=f"comma-separated (default {SYSTEMS})")
+    ap.add_argument("--before", type=Path, default=None, help="another checkout's root: its step against this one's")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # the profiled process
     args = ap.parse_args(argv)
     if args.child:
@@ -161,6 +211,16 @@ def main(argv=None):
     systems = ["7x35"] if args.quick else args.systems.split(",")
     steps = 200 if args.quick else args.steps
     results = {}
+    if args.before:
+        print(f"{'system':8s} {'rows':>4s} {'before':>8s} {'now':>8s} {'now/before':>10s} {'max |du|':>9s}"
+              f"   (medians of interleaved commands, us; before: {args.before})")
+        for name in systems:
+            r = results[name] = against(name, args.before, steps)
+            before, now = r["before"]["median_us"], r["command"]["median_us"]
+            print(f"{name:8s} {build(name)[0].n_rows:4d} {before:8.1f} {now:8.1f} {now / before:10.2f} "
+                  f"{r['max_command_difference']:9.1e}", flush=True)
+        write_json("step_profile", results, args.out, argv)
+        return None
     print(f"{'system':8s} {'rows':>4s} {'command':>8s} {'step':>7s} {'Python':>7s} "
           + " ".join(f"{p:>10s}" for p in PARTS) + f" {'sum':>7s}   (us a step; parts: CPU time by perf)")
     for name in systems:
