@@ -261,3 +261,18 @@ def test_runs_of_one_arm_that_ran_different_commits_are_not_pooled(tmp_path):
     with pytest.raises(ClaimsInputError, match="different code"):
         collect_runs([folder])
     assert len(collect_runs([folder], pool_commits=True).arms[("circle", "roscom-ppo")]) == 2
+
+
+def test_a_success_rate_claim_reads_the_summary_and_gets_the_permutation_test(tmp_path):
+    """panda-gym's goal tasks (configs/protocol.toml, panda_ppo): the share of successful evaluation episodes."""
+    folder = tmp_path / "panda"
+    wrapped, plain = [1.0, 0.9, 1.0, 0.8, 1.0], [0.0, 0.1, 0.0, 0.0, 0.2]
+    for seed in range(5):
+        _run(folder, "panda_reach", "roscom-ppo", seed, success_rate=wrapped[seed])
+        _run(folder, "panda_reach", "ppo", seed, success_rate=plain[seed])
+    claim = Claim("Test", "ROSCOM succeeds more often", "panda_reach", "roscom-ppo", "ppo", "success_rate", "higher")
+    row = claims_table(collect_runs([folder]), [claim], sizes=[], looks={})["claims"][0]
+    ref = stats.permutation_test((wrapped, plain), lambda x, y: np.mean(x) - np.mean(y),
+                                 permutation_type="independent", n_resamples=np.inf)
+    assert row["test"] == "permutation" and row["p"] == pytest.approx(ref.pvalue, rel=1e-12)
+    assert row["p"] == pytest.approx(2 / 252) and row["verdict"] == "reproduced"

@@ -20,11 +20,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_the_committed_protocol_is_valid_and_names_unused_seeds():
     protocol = load_protocol(ROOT / "configs" / "protocol.toml")
-    assert set(protocol.families) == {"fig7", "fig10", "table2"}
+    assert set(protocol.families) == {"fig7", "fig10", "table2", "panda_ppo", "panda_lag"}
     assert protocol.tests.alpha == 0.05 and protocol.tests.permutation_resamples >= 100_000
     for family in protocol.families.values():
         spec = load_sweep(ROOT / family.sweep)
-        assert spec.seeds == family.seeds and set(spec.algorithms) == {family.a, family.b}
+        assert spec.seeds == family.seeds and {family.a, family.b} <= set(spec.algorithms)
         assert min(family.seeds) >= 100  # the exploratory sweeps used seeds 0-19
     assert {r.config["total_steps"] for r in load_sweep(ROOT / "configs" / "confirm_table2.toml").runs} == {600000}
 

@@ -58,13 +58,14 @@ METRICS = {
     "J": "final J", "c_avg": "final c_avg", "violation_rate": "final violation rate",
     "train_c_avg": "training c_avg (all episodes)", "train_violation_rate": "training violation rate (all episodes)",
     "reach": "fraction of seeds reaching the goal",
+    "success_rate": "final success rate (goal tasks: the share of episodes that end in success)",
 }
 
 #: The tests a claim may use (docs/protocol.md says which fits which metric).
 TESTS = ("welch", "permutation", "fisher", "tost")
 
-#: Rates that are exactly zero on many seeds: Welch's degrees of freedom collapse there.
-_ZERO_INFLATED = ("violation_rate", "train_violation_rate")
+#: Rates that sit exactly at 0 (or, for success, at 1) on many seeds: Welch's degrees of freedom collapse there.
+_ZERO_INFLATED = ("violation_rate", "train_violation_rate", "success_rate")
 
 
 def default_test(env: str, metric: str, direction: str) -> str:
