@@ -73,7 +73,8 @@ def example_inputs(m, layer) -> dict[str, np.ndarray]:
     return {"q": layer._q, "s": layer._s, "x": layer._x, "dx": layer._dx, "p": layer._p, "r": m.offsets,
             "N_prev": layer._N_prev, "alpha": layer._alpha, "K_c": np.array([10.0]), "K_v": np.array([20.0]),
             "v_max": layer.velocity_limit, "v_lo": -layer.velocity_limit, "v_hi": layer.velocity_limit, "a_max": layer.acceleration_limit, "dt": np.array([layer.dt]),
-            "dq": layer._dq, "psi_prev": layer._psi_prev, "predicted_prev": np.zeros(m.n_rows)}
+            "dq": layer._dq, "psi_prev": layer._psi_prev, "predicted_prev": np.zeros(m.n_rows),
+            "q_predicted_prev": layer._q}
 
 
 def makefile_cflags(makefile: Path) -> str:

@@ -40,7 +40,8 @@ TEMPLATES = Path(__file__).with_name("templates")
 _INPUTS = {"q": "ws->q", "s": "ws->s", "x": "ws->x", "p": "ws->p", "r": "ws->r", "dx": "ws->dx", "dq": "ws->dq",
            "N_prev": "ws->N_prev", "alpha": "ws->alpha", "K_c": "&ws->params.K_c", "K_v": "&ws->params.K_v",
            "v_max": "ws->params.velocity_limit", "a_max": "ws->params.acceleration_limit", "dt": "&ws->params.dt",
-           "psi_prev": "ws->psi_prev", "predicted_prev": "ws->predicted_prev", "v_lo": "ws->v_lo", "v_hi": "ws->v_hi"}
+           "psi_prev": "ws->psi_prev", "predicted_prev": "ws->predicted_prev", "q_predicted_prev": "ws->q_predicted_prev",
+           "v_lo": "ws->v_lo", "v_hi": "ws->v_hi"}
 # Return codes (templates/controller.h).
 WARN_BASIS_RESET, WARN_RANK_DEFICIENT, WARN_BOX_BINDING, WARN_CASCADE_RESTART, WARN_START_OUTSIDE = 1, 2, 4, 8, 16
 WARN_ACTION_CLIPPED, WARN_TRACKING_CAPPED, WARN_INFEASIBLE, WARN_PLANT_MISMATCH = 32, 64, 128, 256

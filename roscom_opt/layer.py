@@ -46,8 +46,8 @@ NONFINITE_WHY = (": a row or its gradient is undefined or overflows there (refus
 BOX_TOLERANCE = 1e-9  # a predicted excess past this is the box binding (templates/controller.c)
 INFEASIBLE_STEPS = 10  # rank-deficient steps missing their targets in a row: the set is empty here
 TRACKING_CAP_SHARE = 0.5  # the default tracking cap: this share of the set's depth (roscom_opt.tracking)
-# A plant that the declared model (exact integrator and actuator) explains leaves innovations of
-# round-off; one that departs from it by more than this, on this many steps in a row, is reported.
+# A plant that the declared model (exact integrator and actuator) explains misses its predicted
+# configuration by round-off; one that departs from it by more than this, on this many steps in a row, is reported.
 MISMATCH_TOLERANCE = 1e-6
 MISMATCH_STEPS = 3
 
@@ -114,7 +114,8 @@ class SafetyLayer:
         (velocity level), ``Delay(steps)``, or both added. The discrete map predicts through it, and the
         returned command is what to send; at the velocity level ``dq``, where given, is the velocity
         the joints apply now (the lag's state). Needs the discrete map and null-space mode.
-    mismatch_tolerance, mismatch_steps: a plant whose rows miss the map's prediction by more than
+    mismatch_tolerance, mismatch_steps: a plant whose configuration misses the map's prediction, in
+        the rows' units (``J_q (q - q_predicted)``; what ``x`` and ``p`` did is not the plant), by more than
         ``mismatch_tolerance`` on ``mismatch_steps`` consecutive steps is not the declared one: the layer
         warns :class:`~roscom_opt.errors.PlantMismatchWarning` once per episode and counts the steps in
         ``diagnostics["plant_mismatches"]`` (discrete map only).
@@ -286,7 +287,7 @@ class SafetyLayer:
                                  c.view("tracking_cap"))
         self._u = c.outputs["u"]
         self._J_q = c.outputs["J_q"].reshape(m.nq, m.n_rows).T
-        self._c_predicted = c.view("predicted_prev")
+        self._c_predicted, self._c_q_predicted = c.view("predicted_prev"), c.view("q_predicted_prev")
 
     def _select_functions(self) -> dict[str, ca.Function]:
         """The Functions the interpreted step calls (the compiled step generates the same ones)."""
@@ -303,6 +304,7 @@ class SafetyLayer:
         # with one copy (``_carry``): state, slack, basis, cascade memory, offsets, prediction, tracking.
         sizes = {"q": m.nq, "dq": m.nq, "x": m.nx, "dx": m.nx, "p": m.np, "alpha": k, "s": m.n_slack,
                  "N_prev": nz * k, "psi_prev": m.n_rows, "r": m.n_rows, "offsets": m.n_rows, "predicted": m.n_rows,
+                 "q_predicted": m.nq,
                  "sums": 2 * m.n_rows, "margin": m.n_rows, "cap": m.n_rows,
                  "pending": self._actuator.pending.size if self._actuator else 0, "lag_velocity": m.nq}
         self._carried = np.zeros(sum(sizes.values()))
@@ -323,7 +325,7 @@ class SafetyLayer:
         self._r, self._offsets = views["r"], views["offsets"]
         self._offsets[:] = m.offsets
         self._r[:] = m.offsets
-        self._predicted = views["predicted"]
+        self._predicted, self._q_predicted = views["predicted"], views["q_predicted"]
         self._has_prediction = False
         if self._tracking is not None:
             self._tracking.share(views["sums"], views["margin"], np.zeros(1, dtype=np.int64), views["cap"])
@@ -333,7 +335,7 @@ class SafetyLayer:
                   "K_v": np.array([self.K_v]), "v_max": self.velocity_limit, "a_max": self.acceleration_limit,
                   "dt": np.array([self.dt]), "dq": self._dq, "psi_prev": self._psi_prev,
                   "v_lo": self._v_lo, "v_hi": self._v_hi,
-                  "predicted_prev": self._predicted}
+                  "predicted_prev": self._predicted, "q_predicted_prev": self._q_predicted}
         self._map = BoundFunction(self._functions[self._map_name], inputs)
         self._jac = BoundFunction(self._functions["manifold_jacobian"], inputs)
         self._rows = BoundFunction(self._functions[self._rows_name], inputs)
@@ -567,14 +569,15 @@ class SafetyLayer:
         moved = self._J_q @ (command - u[:self.nq]) if self._qp is not None else None
         if self._discrete:
             if self._has_prediction:
-                self._check_mismatch(out["innovation_moments"][:self.manifold.n_rows])
+                self._check_mismatch(out["state_innovation"])
             if self._tracking is not None and self._has_prediction and \
                     self._tracking.accumulate(out["innovation_moments"]):
                 d["tracking_margin"] = float(self._tracking.margin.max(initial=0.0))
                 d["tracking_capped"] = self._tracking.capped
             self._predicted[:] = out["predicted"]
+            self._q_predicted[:] = out["q_next"]
             if moved is not None:
-                self._predicted += (self.dt if self.level == "velocity" else 0.5 * self.dt ** 2) * moved
+                self._predict_projection(command - u[:self.nq], moved, self._predicted, self._q_predicted)
             self._has_prediction = True
         if self._discrete:
             self._s[:] = out["s_next"]  # the synchronised slack, integrated: one copy
@@ -588,6 +591,12 @@ class SafetyLayer:
             command = self._actuator.command(command)
             self._restore_measured()
         return command
+
+    def _predict_projection(self, shift: np.ndarray, moved: np.ndarray, rows: np.ndarray, q: np.ndarray) -> None:
+        """Move the next sample's predicted rows and configuration by the QP's change ``shift`` of the command."""
+        scale = self.dt if self.level == "velocity" else 0.5 * self.dt ** 2
+        rows += scale * moved
+        q += scale * shift
 
     def _infeasible(self) -> None:
         """Rows in conflict have missed their targets for INFEASIBLE_STEPS steps: warn once an episode, or raise."""
@@ -644,7 +653,7 @@ class SafetyLayer:
             if code & c_step.WARN_INFEASIBLE:
                 self._infeasible()
             if code & c_step.WARN_PLANT_MISMATCH and not self._mismatch_warned:
-                self._warn_mismatch(float(np.abs(self._c.outputs["innovation_moments"][:self.manifold.n_rows]).max()),
+                self._warn_mismatch(float(np.abs(self._c.outputs["state_innovation"]).max()),
                                     int(self._c.view("mismatch_run", ctypes.c_long)[0]))
         if self._qp is None:
             return self._command.copy()
@@ -656,8 +665,8 @@ class SafetyLayer:
             raise
         # The projection moved the command; the rows the step predicted move with it, to first order.
         moved = self._J_q @ (command - u_ref)
-        if self._tracking is not None:
-            self._c_predicted += (self.dt if self.level == "velocity" else 0.5 * self.dt ** 2) * moved
+        if self._discrete:
+            self._predict_projection(command - u_ref, moved, self._c_predicted, self._c_q_predicted)
         if self._cascade:
             self._psi_prev += 0.5 * self.dt * moved
         return command

@@ -319,11 +319,19 @@ class ConstraintManifold:
         v_max, a_max = T.sym("v_max", nq), T.sym("a_max", nq)
         dq = T.sym("dq", nq)
         diag_names = ["N", "c", "g_rows", "J_q", "J_x_dx", "smallest_pivot", "basis_defect"]
-        discrete_names = ["s_sync", "s_next", "e_next", "predicted_excess", "predicted", "innovation_moments"]
+        discrete_names = ["s_sync", "s_next", "e_next", "predicted_excess", "predicted", "innovation_moments",
+                          "q_next", "state_innovation"]
         # The tracking margin's inputs: the raw rows (offsets added back) this step was predicted to reach.
         predicted_prev = T.sym("predicted_prev", n_rows)
         innovation = g_rows + r - predicted_prev
         moments = ca.vertcat(innovation, innovation * innovation)
+        # The plant-mismatch test's: the configuration's miss alone, in row units. The rows' innovation
+        # also holds what x and measured p did since the last step (a redrawn measurement, a puck), which
+        # no actuator explains and which is not the plant departing from the model.
+        q_predicted_prev = T.sym("q_predicted_prev", nq)
+
+        def state_innovation(J_q):
+            return J_q @ (q - q_predicted_prev)
 
         def tangent_at(slack):
             Jz, Jx = user.jacobians(q, slack, x, p, r)
@@ -370,9 +378,11 @@ class ConstraintManifold:
             e_next, _ = predicted(u)
             excess = row_excess(e_next, T.zeros(n_rows), residual(u), slack_rows)
             fns["discrete_velocity_map"] = _function(
-                "discrete_velocity_map", base_in + [dx, N_prev, alpha, K_c, v_lo, v_hi, dt, predicted_prev],
-                [u] + diag + [slack, slack + dt * u[nq:], e_next, excess, e_next + r, moments],
-                names_in[:-1] + ["v_lo", "v_hi", "dt", "predicted_prev"],
+                "discrete_velocity_map",
+                base_in + [dx, N_prev, alpha, K_c, v_lo, v_hi, dt, predicted_prev, q_predicted_prev],
+                [u] + diag + [slack, slack + dt * u[nq:], e_next, excess, e_next + r, moments, q + dt * u[:nq],
+                              state_innovation(J_q)],
+                names_in[:-1] + ["v_lo", "v_hi", "dt", "predicted_prev", "q_predicted_prev"],
                 ["u"] + diag_names + discrete_names)
 
         # Acceleration level (the reference ATACOM): the slack sits on the viability
@@ -457,10 +467,11 @@ class ConstraintManifold:
         # (its sampled viability, one decay step back), so that a reset does not jolt the command.
         euler = _clipped(correction + beta * tangent, nq, lo, hi)
         fns["discrete_acceleration_map"] = _function(
-            "discrete_acceleration_map", acc_in + [psi_prev, predicted_prev],
-            [u] + diag + [s, s + dt * u[nq:], e_next, excess, e_next + r, moments, remembered(u),
+            "discrete_acceleration_map", acc_in + [psi_prev, predicted_prev, q_predicted_prev],
+            [u] + diag + [s, s + dt * u[nq:], e_next, excess, e_next + r, moments,
+                          q + dt * dq + 0.5 * dt ** 2 * u[:nq], state_innovation(J_q), remembered(u),
                           ca.mmax(ca.fabs(s)) if n_slack else T(0.0)],
-            acc_names + ["psi_prev", "predicted_prev"],
+            acc_names + ["psi_prev", "predicted_prev", "q_predicted_prev"],
             ["u"] + diag_names + discrete_names + ["psi", "slack_size"])
         # Its own Function, called at a (re)start only: every output of a Function is computed on every call.
         fns["discrete_acceleration_start"] = _function(

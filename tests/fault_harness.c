@@ -36,8 +36,8 @@ static void check(int ok, const char* what) {
 
 /* The carried members, compared byte for byte (the scratch and the last status may differ). */
 static int same_state(const char* fault) {
-  static const char* names[] = {"q", "s", "N_prev", "psi_prev", "predicted_prev", "margin", "innovation_sums",
-                                "offsets", "r", "tracking_cap"};
+  static const char* names[] = {"q", "s", "N_prev", "psi_prev", "predicted_prev", "q_predicted_prev", "margin",
+                                "innovation_sums", "offsets", "r", "tracking_cap"};
   size_t i;
   int same = 1;
   for (i = 0; i < sizeof(names) / sizeof(names[0]); ++i) {

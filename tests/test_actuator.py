@@ -134,6 +134,34 @@ def test_an_undeclared_lag_warns_once_per_episode_and_is_counted(compiled):
     assert layer.diagnostics["plant_mismatches"] > 50
 
 
+@pytest.mark.parametrize("compiled", [False, pytest.param(True, marks=needs_cc)])
+def test_a_redrawn_measurement_and_a_moving_obstacle_are_not_a_plant_mismatch(compiled):
+    """The wall p is measured afresh each step (1 cm noise) and the obstacle x jumps off its extrapolation:
+    the rows' innovations are centimetres, but the plant is exact, so nothing is flagged; the same stream
+    through an undeclared lag still is (the test keeps its sensitivity)."""
+    m = arm_set().tighten(0.99, "cvar")
+    counts = {}
+    for lag in (None, ro.FirstOrderLag(0.5)):
+        layer = ro.SafetyLayer(m, DT, velocity_limit=2.0, compiled=compiled)
+        plant = ActuatorPlant(lag, "velocity", m.nq, DT) if lag is not None else None
+        rng = np.random.default_rng(2)
+        q, dq = ARM_Q0.copy(), np.zeros(3)
+        layer.reset(q, dq, ARM_X0, ARM_P0)
+        if plant is not None:
+            plant.reset(dq)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            for _ in range(300):
+                p = ARM_P0 + rng.normal(0.0, 0.01, 1)
+                x = ARM_X0 + rng.normal(0.0, 0.01, 2)
+                u = layer.command(rng.uniform(-1, 1, layer.action_dim), q, dq, x, np.zeros(2), p)
+                q, dq = plant.step(q, dq, u) if plant is not None else (q + DT * u, u)
+        counts[lag is None] = (layer.diagnostics["plant_mismatches"],
+                               sum(issubclass(w.category, PlantMismatchWarning) for w in caught))
+    assert counts[True] == (0, 0)
+    assert counts[False][0] > 200 and counts[False][1] == 1
+
+
 def test_fit_actuator_recovers_a_lag_and_a_delay_within_five_percent():
     rng = np.random.default_rng(0)
     steps, rate, delay = 3000, np.array([0.35, 0.8]), 3

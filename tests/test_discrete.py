@@ -142,6 +142,7 @@ def _carry_over(compiled, interpreted):
     c = compiled._c
     interpreted._s[:], interpreted._N_prev[:], interpreted._psi_prev[:] = compiled._s, compiled._N_prev, compiled._psi_prev
     interpreted._predicted[:] = c.view("predicted_prev")
+    interpreted._q_predicted[:] = c.view("q_predicted_prev")
     interpreted._has_prediction = bool(c._head.has_prediction)
     t, u = interpreted.tracking, compiled.tracking
     if t is not None:

@@ -98,7 +98,8 @@ def _states(m, q0, x0, p0, rng, n=4):
                "dx": rng.normal(0, 0.1, m.nx), "N_prev": ro.tangent.null_space_svd(J, m.tangent_dim),
                "alpha": rng.uniform(-1, 1, m.tangent_dim), "K_c": 10.0, "K_v": 20.0,
                "v_max": np.full(m.nq, 2.0), "v_lo": np.full(m.nq, -2.0), "v_hi": np.full(m.nq, 2.0), "a_max": np.full(m.nq, 20.0), "dt": 0.01,
-               "predicted_prev": rng.normal(0, 1e-3, m.n_rows), "psi_prev": rng.normal(0, 1e-3, m.n_rows)}
+               "predicted_prev": rng.normal(0, 1e-3, m.n_rows), "psi_prev": rng.normal(0, 1e-3, m.n_rows),
+               "q_predicted_prev": q + rng.normal(0, 1e-3, m.nq)}
 
 
 MAPS = ("velocity_map", "discrete_velocity_map", "acceleration_map", "discrete_acceleration_map",

@@ -1,4 +1,6 @@
 """SafeActionWrapper on the circle: env checkers, pass-through of cost, and the violation rate it promises."""
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -7,7 +9,7 @@ from scipy.stats import beta
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import roscom_envs  # noqa: F401  (registers the tasks)
-from roscom_opt.errors import InvalidParameterError
+from roscom_opt.errors import InvalidParameterError, PlantMismatchWarning
 from roscom_opt.wrappers import SafeActionWrapper, make_safe_env
 
 ENV = "roscom/CircularMotion-v0"
@@ -70,6 +72,21 @@ def test_roscom_keeps_floor_violations_under_one_minus_eta_atacom_does_not():
     lower_a, _ = clopper_pearson(k_a, n_a)
     assert upper_r <= 1 - eta, (k_r, n_r, upper_r)
     assert lower_a > 10 * (1 - eta), (k_a, n_a, lower_a)
+
+
+def test_atacoms_measured_radius_redrawn_each_step_is_not_a_plant_mismatch():
+    """ATACOM reads the noisy radius afresh every step, so its rows jump by centimetres between samples;
+    the plant is the exact integrator, so the mismatch check stays quiet (it once warned at every step)."""
+    env = make_safe_env(ENV, method="atacom", eta=0.99)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PlantMismatchWarning)
+        for _ in range(500):
+            _, _, term, trunc, _ = env.step(env.action_space.sample())
+            assert env.layer.diagnostics["plant_mismatches"] == 0
+            if term or trunc:
+                env.reset()
 
 
 def test_online_estimate_converges_to_the_true_noise():

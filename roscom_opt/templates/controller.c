@@ -45,7 +45,7 @@ typedef @NAME@_workspace workspace;
 /* What a call carries from step to step. A call that fails restores it (carry(ws, 0)), so that a
  * refused step leaves the controller exactly as it was and it steps on as if the call never came. */
 #define CARRIED(X) X(q, NQ) X(dq, NQ) X(x, NX) X(dx, NX) X(p, NP) X(alpha, AD) X(s, NS) X(r, NR) \
-  X(N_prev, NZ * AD) X(psi_prev, NR) X(predicted_prev, NR) X(margin, NR) X(innovation_sums, 2 * NR) \
+  X(N_prev, NZ * AD) X(psi_prev, NR) X(predicted_prev, NR) X(q_predicted_prev, NQ) X(margin, NR) X(innovation_sums, 2 * NR) \
   X(params.offsets, NR) X(pending, DELAY * NQ) X(lag_velocity, NQ)
 #define CARRY(field, n) \
   if (save) memcpy(at, ws->field, sizeof(double) * (n)); else memcpy(ws->field, at, sizeof(double) * (n)); \
@@ -328,12 +328,12 @@ static void actuator_command(workspace* ws, double* u) {
 }
 
 #if DISCRETE
-/* A step whose rows missed their prediction (beyond mismatch_tolerance) after mismatch_steps such
- * steps in a row: the plant is not the model. */
+/* A step whose configuration missed its prediction (in row units, beyond mismatch_tolerance) after
+ * mismatch_steps such steps in a row: the plant is not the model. */
 static int plant_mismatch(workspace* ws) {
   double worst = 0.0;
   int i;
-  for (i = 0; i < NR; ++i) worst = fmax(worst, fabs(ws->out[OUT_INNOVATION_MOMENTS + i]));
+  for (i = 0; i < NR; ++i) worst = fmax(worst, fabs(ws->out[OUT_STATE_INNOVATION + i]));
   ws->mismatch_run = worst > ws->params.mismatch_tolerance ? ws->mismatch_run + 1 : 0;
   if (ws->mismatch_run < ws->params.mismatch_steps) return 0;
   ws->diagnostics.plant_mismatches += 1;
@@ -591,6 +591,7 @@ static int map_step(workspace* ws, int clipped) {
     if (ws->params.tracking) accumulate_innovations(ws);
   }
   memcpy(ws->predicted_prev, out + OUT_PREDICTED, sizeof(double) * NR);
+  memcpy(ws->q_predicted_prev, out + OUT_Q_NEXT, sizeof(double) * NQ);
   ws->has_prediction = 1;
   if (ws->diagnostics.tracking_capped) code |= @NAME@_WARN_TRACKING_CAPPED;
   memcpy(ws->s, out + OUT_S_NEXT, sizeof(double) * NS);
@@ -622,6 +623,7 @@ void* @NAME@_member(workspace* ws, const char* name, long* length) {
       {"alpha", offsetof(workspace, alpha), AD}, {"s", offsetof(workspace, s), NS},
       {"r", offsetof(workspace, r), NR}, {"N_prev", offsetof(workspace, N_prev), NZ * AD},
       {"psi_prev", offsetof(workspace, psi_prev), NR}, {"predicted_prev", offsetof(workspace, predicted_prev), NR},
+      {"q_predicted_prev", offsetof(workspace, q_predicted_prev), NQ},
       {"margin", offsetof(workspace, margin), NR}, {"innovation_sums", offsetof(workspace, innovation_sums), 2 * NR},
       {"positions", offsetof(workspace, positions), NR}, {"J_z", offsetof(workspace, J_z), NR * NZ},
       {"out", offsetof(workspace, out), @NAME@_N_OUT}, {"offsets", offsetof(workspace, params.offsets), NR},

@@ -184,6 +184,7 @@ typedef struct {
   double N_prev[@UNAME@_DIM_(@UNAME@_NZ * @UNAME@_ACTION_DIM)]; /* the tangent basis, column-major */
   double psi_prev[@UNAME@_DIM_(@UNAME@_N_ROWS)];   /* acceleration level: the cascade's memory */
   double predicted_prev[@UNAME@_DIM_(@UNAME@_N_ROWS)]; /* rows predicted for this sample */
+  double q_predicted_prev[@UNAME@_DIM_(@UNAME@_NQ)];   /* the configuration predicted for it */
   double margin[@UNAME@_DIM_(@UNAME@_N_ROWS)];     /* tracking margin per row */
   double innovation_sums[@UNAME@_DIM_(2 * @UNAME@_N_ROWS)]; /* [sum of innovations; of squares] */
   long innovation_count;
@@ -212,7 +213,7 @@ typedef struct {
   long long iw[@UNAME@_DIM_(@UNAME@_SZ_IW)];
   double w[@UNAME@_DIM_(@UNAME@_SZ_W)];
   /* The carried state at the start of the call in progress, restored where it fails. */
-  double saved[@UNAME@_DIM_(2 * @UNAME@_NQ + 2 * @UNAME@_NX + @UNAME@_NP + @UNAME@_ACTION_DIM + @UNAME@_N_SLACK +
+  double saved[@UNAME@_DIM_(3 * @UNAME@_NQ + 2 * @UNAME@_NX + @UNAME@_NP + @UNAME@_ACTION_DIM + @UNAME@_N_SLACK +
                            7 * @UNAME@_N_ROWS + @UNAME@_NZ * @UNAME@_ACTION_DIM + (@UNAME@_DELAY + 1) * @UNAME@_NQ)];
   long saved_count, saved_mismatch_run;
   int saved_flags[2];
