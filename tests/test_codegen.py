@@ -85,6 +85,9 @@ def test_generated_names_stay_inside_the_directory(tmp_path):
 def test_missing_compiler_is_a_clear_error_and_the_layer_falls_back(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", "no-such-compiler-xyz")
     monkeypatch.setenv("ROSCOM_CACHE_DIR", str(tmp_path))
+    # A process that has not built this system yet: an earlier test's library, kept in the process's
+    # cache, would otherwise be loaded without compiling anything.
+    monkeypatch.setattr(ro.controller, "_libraries", {})
     with pytest.raises(CompilerNotFoundError, match="no-such-compiler-xyz"):
         codegen.find_compiler()
     m = circle_set().tighten(0.99, "cvar")
