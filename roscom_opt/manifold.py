@@ -37,6 +37,7 @@ JACOBIAN_UNROLLED_MAX = 10000
 # every other attribute is part of the key under which built maps are shared (build_key).
 NUMBERS_ONLY = frozenset({"eta", "risk", "noise", "offsets", "offsets_version", "bounds", "_functions"})
 BUILT_MAPS_KEPT = 16  # systems whose maps a process keeps (a few MB each at most)
+LANDED = 1e-12  # a square slack this close to zero has landed (h = 5e-25): it moves freely, it does not land again
 _built_maps: "OrderedDict[str, dict[str, ca.Function]]" = OrderedDict()
 
 
@@ -227,12 +228,13 @@ class ConstraintManifold:
 
         Every attribute counts but those in ``NUMBERS_ONLY``: the constraints as CasADi serialises
         their expressions (with their symbols, names, kinds and tolerances), the rows, the slack,
-        ``rank_tol``, the map form, and the size thresholds that decide the form and the Jacobians.
+        ``rank_tol``, the map form, the size thresholds that decide the form and the Jacobians, and
+        ``LANDED``, which the acceleration map's landing test holds.
         """
         parts = [(name, _key_part(name, value)) for name, value in sorted(vars(self).items())
                  if name not in NUMBERS_ONLY]
         parts.append(("thresholds", AUTO_UNROLLED_MAX, JACOBIAN_UNROLLED_MAX, POLAR_ITERATIONS,
-                      compact.thresholds(), self.resolved_map_form))
+                      compact.thresholds(), self.resolved_map_form, LANDED))
         return hashlib.sha256(repr(parts).encode()).hexdigest()
 
     def _build(self) -> dict[str, ca.Function]:
@@ -408,7 +410,10 @@ class ConstraintManifold:
         def landing(ds):
             """Per slack, whether the step's rate is replaced (1.0) or kept (0.0); see slack_rates."""
             if self.slack.kind == "square":
-                return s * (s + dt * ds) < 0
+                # A slack that has landed sits at the round-off s + dt (-s / dt), of either sign; were the
+                # test to see that sign, a falling slack at +1e-18 would land again and one at -1e-18 fall
+                # on, and two evaluations 1e-15 apart would part by a whole step's slack.
+                return ca.logic_and(s * (s + dt * ds) < 0, ca.fabs(s) > LANDED)
             return ds < -2.0 / (self.slack.beta * dt)
 
         def slack_rates(ds):
@@ -461,6 +466,7 @@ class ConstraintManifold:
         u = _clipped(chord_command(correction, tangent, beta, viability_residual, viability_jacobian, pinv, 0.5 * dt,
                                    nq, lo, hi, box_share=box), nq, lo, hi)
         u = ca.vertcat(u[:nq], slack_rates(u[nq:]))
+        s_next = s + dt * u[nq:]
         e_next = sampled_viability(u)[2]
         excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * g_rows), dt * viability_residual(u), slack_rows)
         # At a start there is no previous step: the memory that makes the first step the Euler map's
@@ -468,7 +474,7 @@ class ConstraintManifold:
         euler = _clipped(correction + beta * tangent, nq, lo, hi)
         fns["discrete_acceleration_map"] = _function(
             "discrete_acceleration_map", acc_in + [psi_prev, predicted_prev, q_predicted_prev],
-            [u] + diag + [s, s + dt * u[nq:], e_next, excess, e_next + r, moments,
+            [u] + diag + [s, s_next, e_next, excess, e_next + r, moments,
                           q + dt * dq + 0.5 * dt ** 2 * u[:nq], state_innovation(J_q), remembered(u),
                           ca.mmax(ca.fabs(s)) if n_slack else T(0.0)],
             acc_names + ["psi_prev", "predicted_prev", "q_predicted_prev"],

@@ -4,6 +4,7 @@ the trained runs and the smoke sweep that several experiments test modules read.
 The experiments fixtures are session-scoped, so that they train once however many modules use them,
 and import the training stack only when asked for, so that the core modules' tests do not load torch.
 """
+import shutil
 import sys
 from pathlib import Path
 
@@ -16,6 +17,8 @@ import roscom_opt as ro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from _common import arm_manifold as seven_joint_arm  # noqa: E402,F401  (the 7-joint, 15-row arm of BENCHMARKS.md)
+
+needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 
 
 def circle_set(std=0.05, mean=0.0):

@@ -1,7 +1,6 @@
 """Declared actuators: the map predicts through a lag and a delay, so that the plant they describe keeps
 the noise-free rows at every sample; C and Python agree; an undeclared actuator is reported; the fit
 recovers a synthetic servo."""
-import shutil
 import subprocess
 import warnings
 from pathlib import Path
@@ -10,7 +9,7 @@ import numpy as np
 import pytest
 
 import roscom_opt as ro
-from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set
+from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, needs_cc
 from roscom_opt.actuator import ActuatorPlant
 from roscom_opt.cli import main as cli_main
 from roscom_opt.errors import InvalidParameterError, PlantMismatchWarning
@@ -20,7 +19,6 @@ from roscom_opt.verify import verify_system
 DT = 0.01
 ROOT = Path(__file__).resolve().parents[1]
 DISC = ROOT / "examples" / "two_link_disc.py"
-needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 ACTUATORS = {"lag": (ro.FirstOrderLag(0.6), "velocity"), "delay": (ro.Delay(2), "velocity"),
              "lag+delay": (ro.FirstOrderLag([0.5, 0.7, 0.9]) + ro.Delay(1), "velocity"),
              "delay@acceleration": (ro.Delay(2), "acceleration")}

@@ -1,16 +1,14 @@
 """Generated C against the interpreted CasADi path, the standalone controller example, and codegen faults."""
-import shutil
 import subprocess
 
 import numpy as np
 import pytest
 
 import roscom_opt as ro
-from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, circle_set
+from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, circle_set, needs_cc
 from roscom_opt import codegen
 from roscom_opt.errors import CodegenError, CompilerNotFoundError, UnsafePathError
 
-needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 
 
 def _random_inputs(fn, rng, manifold):

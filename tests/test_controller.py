@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import needs_cc
 from roscom_opt import controller as c_step
 from roscom_opt.cli import main
 from roscom_opt.errors import InvalidParameterError, SystemFileError, UnsafePathError
@@ -19,7 +20,6 @@ ARM = ROOT / "examples" / "three_link_arm.py"
 HOCKEY = ROOT / "examples" / "air_hockey_arm.py"
 ACCELERATION_OPTIONS = ('layer_options = {"dt": 0.01, "level": "acceleration", "velocity_limit": 2.0, '
                         '"acceleration_limit": 20.0, "K_c": 10.0, "K_v": 20.0}\n')
-needs_cc = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 HARNESS_STEPS = 100_000
 ACTIONS = 4096  # main.c reuses the actions file from its start when it runs out
 

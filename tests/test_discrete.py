@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import roscom_opt as ro
-from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, seven_joint_arm
+from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, needs_cc, seven_joint_arm
 from roscom_opt.plant_task import integrate
 
 DT, K_C, K_V = 0.01, 10.0, 20.0
@@ -238,25 +238,38 @@ def test_a_landing_slack_moves_the_command_by_the_order_of_the_state_change(leve
     assert worst <= 1e-6
 
 
-@pytest.mark.parametrize("level", [
-    "velocity",
-    pytest.param("acceleration", marks=pytest.mark.xfail(strict=True, reason=(
-        "issue 22 item 9, open: at the acceleration level with the box binding, the closed loop of the arm "
-        "amplifies a 1e-11 difference between the C and the interpreted map step after step while the "
-        "slack rates alternate in sign, so the rollouts part; no jump is involved")))])
-def test_compiled_and_interpreted_rollouts_agree_over_ten_thousand_steps(level):
+def _arm_rollout(level, compiled, steps, shift=0.0):
+    """Commands of a rollout of the 3-link arm, half random and half smooth actions, from q0 + shift."""
     m, q0, x0, dx, p, v_max, a_max = _system("arm3")
-    commands = []
-    for compiled in (True, False):
-        layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=v_max, acceleration_limit=a_max, compiled=compiled)
-        rng = np.random.default_rng(4)
-        q, dq, x = q0.copy(), np.zeros(m.nq), x0.copy()
-        layer.reset(q, dq, x, p, dx)
-        us = np.empty((10_000, m.nq))
-        for k in range(10_000):
-            us[k] = layer.command(_actions("random" if k % 2000 < 1000 else "sinusoid", k, layer.action_dim, rng),
-                                  q, dq, x, dx, p)
-            q, dq = integrate(level, q, dq, us[k], DT)
-            x = x + DT * dx
-        commands.append(us)
-    np.testing.assert_allclose(commands[0], commands[1], rtol=0, atol=1e-6)
+    layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=v_max, acceleration_limit=a_max, compiled=compiled)
+    rng = np.random.default_rng(4)
+    q, dq, x = q0 + shift, np.zeros(m.nq), x0.copy()
+    layer.reset(q, dq, x, p, dx)
+    us = np.empty((steps, m.nq))
+    for k in range(steps):
+        us[k] = layer.command(_actions("random" if k % 2000 < 1000 else "sinusoid", k, layer.action_dim, rng),
+                              q, dq, x, dx, p)
+        q, dq = integrate(level, q, dq, us[k], DT)
+        x = x + DT * dx
+    return us
+
+
+@needs_cc
+def test_compiled_and_interpreted_rollouts_agree_over_ten_thousand_steps_at_the_velocity_level():
+    np.testing.assert_allclose(_arm_rollout("velocity", True, 10_000), _arm_rollout("velocity", False, 10_000),
+                               rtol=0, atol=1e-6)
+
+
+@needs_cc
+def test_at_the_acceleration_level_rollouts_part_smoothly_as_round_off_grows():
+    """Issue 22 item 9. The acceleration-level loop of this arm amplifies any difference, e-folding about every
+    60 steps (scripts/rollout_sensitivity.py): the interpreted map against itself from a start moved by 1e-13
+    parts as fast as the C map does from the same start, so no implementation that is not bit-identical agrees
+    over 1e4 steps. What the map owes is no jump: both departures stay below 1e-6 for 500 steps (2e-8 now). A
+    landing slack left at +-1e-18 by round-off once split them by 0.95 rad/s^2 at step 114, from 3e-11 the step
+    before (manifold.LANDED)."""
+    interpreted = _arm_rollout("acceleration", False, 500)
+    moved = _arm_rollout("acceleration", False, 500, shift=1e-13 * np.array([1.0, -1.0, 0.5]))
+    compiled = _arm_rollout("acceleration", True, 500)
+    assert np.abs(moved - interpreted).max() <= 1e-6
+    assert np.abs(compiled - interpreted).max() <= 1e-6

@@ -298,6 +298,14 @@ def test_the_compact_forms_size_limits_are_keyed(limit, monkeypatch):
     assert m.build_key() != key
 
 
+def test_the_landing_threshold_is_keyed(monkeypatch):
+    from roscom_opt import manifold
+    m = _floor_set().tighten(0.99, "cvar")
+    key = m.build_key()
+    monkeypatch.setattr(manifold, "LANDED", 2 * manifold.LANDED)
+    assert m.build_key() != key
+
+
 def test_an_attribute_the_key_does_not_know_is_refused():
     m = _floor_set().tighten(0.99, "cvar")
     m.kernel_options = {"threads": 2}  # a new build input must be keyed, not ignored
