@@ -21,29 +21,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-import roscom_opt as ro  # noqa: E402
-from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set  # noqa: E402
-from roscom_opt.plant_task import integrate  # noqa: E402
+from conftest import arm_rollout as rollout, arm_set  # noqa: E402
 
-DT, V_MAX, A_MAX = 0.01, 2.0, 20.0
-DX = np.array([0.1, -0.05])
 SHIFT = 1e-13 * np.array([1.0, -1.0, 0.5])
 MARKS = (10, 100, 500, 1000, 2000, 5000, 10000)
-
-
-def rollout(m, level: str, compiled: bool, steps: int, shift=0.0) -> np.ndarray:
-    layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=V_MAX, acceleration_limit=A_MAX, compiled=compiled)
-    rng = np.random.default_rng(4)
-    q, dq, x = ARM_Q0 + shift, np.zeros(m.nq), ARM_X0.copy()
-    layer.reset(q, dq, x, ARM_P0, DX)
-    us = np.empty((steps, m.nq))
-    for k in range(steps):
-        alpha = rng.uniform(-1.0, 1.0, layer.action_dim) if k % 2000 < 1000 else \
-            np.sin(0.02 * k * (1.0 + np.arange(layer.action_dim)))
-        us[k] = layer.command(alpha, q, dq, x, DX, ARM_P0)
-        q, dq = integrate(level, q, dq, us[k], DT)
-        x = x + DT * DX
-    return us
 
 
 def main() -> None:

@@ -59,6 +59,27 @@ class FixedNormals:
 ARM_Q0 = np.array([1.82504812, -1.69617512, -0.64820888])  # tip at (0.80, 0.30)
 ARM_X0 = np.array([-0.4, 0.6])
 ARM_P0 = np.array([1.2])
+ARM_DX = np.array([0.1, -0.05])  # the obstacle's velocity in the rollouts
+
+
+def arm_rollout(m, level, compiled, steps, shift=0.0, dt=0.01, velocity_limit=2.0, acceleration_limit=20.0):
+    """Commands of a rollout of the 3-link arm from ARM_Q0 + shift under the exact plant: 1000 random
+    actions (seeded), then 1000 smooth ones, repeated (tests/test_discrete.py, scripts/rollout_sensitivity.py)."""
+    from roscom_opt.plant_task import integrate
+
+    layer = ro.SafetyLayer(m, dt, level=level, velocity_limit=velocity_limit, acceleration_limit=acceleration_limit,
+                           compiled=compiled)
+    rng = np.random.default_rng(4)
+    q, dq, x = ARM_Q0 + shift, np.zeros(m.nq), ARM_X0.copy()
+    layer.reset(q, dq, x, ARM_P0, ARM_DX)
+    us = np.empty((steps, m.nq))
+    for k in range(steps):
+        alpha = rng.uniform(-1.0, 1.0, layer.action_dim) if k % 2000 < 1000 else \
+            np.sin(0.02 * k * (1.0 + np.arange(layer.action_dim)))
+        us[k] = layer.command(alpha, q, dq, x, ARM_DX, ARM_P0)
+        q, dq = integrate(level, q, dq, us[k], dt)
+        x = x + dt * ARM_DX
+    return us
 
 
 @pytest.fixture

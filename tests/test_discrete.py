@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import roscom_opt as ro
-from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, needs_cc, seven_joint_arm
+from conftest import ARM_DX, ARM_P0, ARM_Q0, ARM_X0, arm_rollout, arm_set, needs_cc, seven_joint_arm
 from roscom_opt.plant_task import integrate
 
 DT, K_C, K_V = 0.01, 10.0, 20.0
@@ -21,7 +21,7 @@ STEPS = 1500
 
 def _system(name):
     if name == "arm3":
-        return arm_set().tighten(0.99, "cvar"), ARM_Q0, ARM_X0, np.array([0.1, -0.05]), ARM_P0, 2.0, 20.0
+        return arm_set().tighten(0.99, "cvar"), ARM_Q0, ARM_X0, ARM_DX, ARM_P0, 2.0, 20.0
     m, q0 = seven_joint_arm()
     return m, q0, np.zeros(0), np.zeros(0), np.zeros(1), 1.5, 10.0
 
@@ -239,19 +239,7 @@ def test_a_landing_slack_moves_the_command_by_the_order_of_the_state_change(leve
 
 
 def _arm_rollout(level, compiled, steps, shift=0.0):
-    """Commands of a rollout of the 3-link arm, half random and half smooth actions, from q0 + shift."""
-    m, q0, x0, dx, p, v_max, a_max = _system("arm3")
-    layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=v_max, acceleration_limit=a_max, compiled=compiled)
-    rng = np.random.default_rng(4)
-    q, dq, x = q0 + shift, np.zeros(m.nq), x0.copy()
-    layer.reset(q, dq, x, p, dx)
-    us = np.empty((steps, m.nq))
-    for k in range(steps):
-        us[k] = layer.command(_actions("random" if k % 2000 < 1000 else "sinusoid", k, layer.action_dim, rng),
-                              q, dq, x, dx, p)
-        q, dq = integrate(level, q, dq, us[k], DT)
-        x = x + DT * dx
-    return us
+    return arm_rollout(_system("arm3")[0], level, compiled, steps, shift)
 
 
 @needs_cc
