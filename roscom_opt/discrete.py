@@ -28,7 +28,9 @@ Here the map is made consistent with the exact plant:
   the command is left as it was, up to the turn of ``J`` within one step.
 - **The box** is honoured by shrinking the action's share after each correction,
   never the correction; what the box still forbids is reported as the predicted
-  excess, not hidden.
+  excess, not hidden. At the acceleration level the joint velocity limits are rows
+  of their own (:class:`VelocityRows`): a joint the box holds is taken out of the
+  correction and the other joints meet the rows' targets.
 - **One-sided slack synchronisation** (velocity level): where the slack claims more
   room than the measured state has (``g - b + h(s) > 0``, after a plant error or a
   binding box), it is reset to the room there is; elsewhere the slack keeps its
@@ -53,7 +55,8 @@ CHORD_ITERATIONS = 5
 
 
 def chord_command(correction, tangent, beta, residual: Callable, jacobian: Callable, pinv: DampedPseudoInverse,
-                  sensitivity, nq: int, lo, hi, iterations: int = CHORD_ITERATIONS, box_share=box_share_sym):
+                  sensitivity, nq: int, lo, hi, iterations: int = CHORD_ITERATIONS, box_share=box_share_sym,
+                  velocity_rows: "VelocityRows | None" = None):
     """The command ``w + beta * tangent`` after iterations that drive ``residual`` to zero, before its clip.
 
     ``residual(u)`` is the sampled target's residual of the command ``u``, and
@@ -62,14 +65,67 @@ def chord_command(correction, tangent, beta, residual: Callable, jacobian: Calla
     current state's factor converges badly where a slack changes sign within the
     step), and reused by the later iterations (chord steps), with the damping of
     ``pinv``. The caller clips the joint part into ``[lo, hi]``, which is exact
-    whenever the box left room. SX or MX alike: ``pinv`` and ``box_share`` are of the manifold's form.
+    whenever the box left room; with ``velocity_rows`` the joints the box holds are
+    first taken out of the correction (:class:`VelocityRows`). SX or MX alike: ``pinv`` and ``box_share`` are of the manifold's form.
     """
     w = correction
-    step = pinv.at(jacobian(w + beta * tangent))
+    J = jacobian(w + beta * tangent)
+    step = pinv.at(J)
     for _ in range(iterations):
         w = w - step.apply(residual(w + beta * tangent)) / sensitivity
         beta = ca.fmin(beta, box_share(w[:nq], tangent[:nq], lo, hi))
-    return w + beta * tangent
+    u = w + beta * tangent
+    if velocity_rows is None:
+        return u
+    return velocity_rows.hold(u, residual, J, sensitivity, nq, lo, hi)
+
+
+class VelocityRows:
+    """Each joint's limit ``|dq_i| <= v_max`` as a first-order row of the acceleration-level step.
+
+    The row ``w_i = |dq_i| - v_max`` has relative degree one in the acceleration. Its sampled
+    viability is the one ``psi`` has: ``w_{k+1} <= (1 - K_v dt) w_k`` (deadbeat where ``K_v dt >= 1``),
+    so a joint approaches its limit geometrically instead of hitting it; with the acceleration limit
+    that is the box ``[lo, hi]``. Where the command leaves the box, the joint is held on its bound and
+    the constraint rows' sampled targets are met by the others: ``PASSES`` chord steps on the rows'
+    Jacobian with the held joints' columns removed, minimum-norm in the free joints and the slack
+    rates (an active set; a joint joins it where it reaches its bound, so the command is continuous
+    there). Where both are feasible both hold.
+
+    Where they conflict (the free columns lose rank, or need more than the acceleration limit), the
+    velocity rows keep priority and the constraint rows get the damped least-squares compromise,
+    reported as ``predicted_excess``. The other order (a last chord step on the full Jacobian that
+    gives the held joints what the free ones could not) let the joints of ``scripts/velocity_rows.py``'s
+    arm run to 8.8 rad/s against 2 and its line drift 3 cm: a command past the velocity limit, which
+    a drive does not execute anyway, carried the arm into worse conflicts (``docs/architecture.md``, item 9).
+    """
+
+    PASSES = 3
+
+    def __init__(self, pseudo_inverse: Callable, rank_tol: float):
+        self._pinv, self._rank_tol = pseudo_inverse, rank_tol
+
+    def hold(self, u, residual: Callable, J, sensitivity, nq: int, lo, hi):
+        """``u`` with its joints held in ``[lo, hi]`` where the rows allow; ``J`` the chord's factorised Jacobian.
+
+        Where the free columns come close to losing rank without reaching the damping's threshold, the
+        passes can amplify the residual into huge (or non-finite) commands; the held command is then
+        kept only if its clipped residual is no larger than the plain clip's, else the plain clip stands.
+        """
+        def clipped(v):
+            return ca.vertcat(ca.fmin(ca.fmax(v[:nq], lo), hi), v[nq:])
+
+        start = u
+        J_q = J[:, :nq]
+        for _ in range(self.PASSES):
+            a = u[:nq]
+            held = ca.fmin(ca.fmax(a, lo), hi) - a  # zero on the free joints
+            free = ca.vertcat(held == 0, type(u).ones(u.numel() - nq))
+            J_free = ca.horzcat(J_q @ ca.diag(free[:nq]), J[:, nq:])
+            move = -self._pinv(J_free, self._rank_tol).apply(residual(u) / sensitivity + J_q @ held)
+            u = u + ca.vertcat(held, type(u).zeros(u.numel() - nq)) + move  # move is 0 on held joints
+        better = ca.mmax(ca.fabs(residual(clipped(u)))) <= ca.mmax(ca.fabs(residual(clipped(start))))
+        return ca.if_else(better, u, start, True)  # a NaN compares False: the plain clip
 
 
 def on_rows(values, elsewhere, rows: list[int]):

@@ -813,6 +813,18 @@ class SafetyLayer:
             else:
                 b = -gamma * g - J_x_dx
             lo, hi = -self.velocity_limit, self.velocity_limit
+        elif self._discrete:
+            # Rows at the sampled prediction of u_ref under the zero-order hold, with the map's bound:
+            # e(q+) ~ e_next + dt^2/2 J (u - u_ref) <= max(0, (1 - gamma dt) e), which the map's command
+            # meets to its round-off (BOX_TOLERANCE) wherever the box left room; an equality row keeps
+            # the map's prediction (its target is the cascade's memory, not a decay of e). The box is
+            # the velocity rows' (discrete.VelocityRows).
+            A = J_q * (0.5 * self.dt ** 2)
+            b = A @ u_ref + np.maximum(0.0, (1.0 - gamma * self.dt) * g) - out["e_next"] + BOX_TOLERANCE
+            b[self._eq_rows] = (A @ u_ref)[self._eq_rows]
+            rate = min(self.K_v, 1.0 / self.dt)
+            lo = np.maximum(-self.acceleration_limit, -rate * (self.velocity_limit + self._dq))
+            hi = np.minimum(self.acceleration_limit, rate * (self.velocity_limit - self._dq))
         else:
             A = J_q * self.dt
             b = -gamma * g - J_x_dx - J_q @ self._dq

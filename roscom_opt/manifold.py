@@ -26,7 +26,7 @@ from . import risk
 from .errors import ConstraintDefinitionError, InvalidParameterError
 from .noise import Gaussian, NoiseModel
 from . import compact, feasibility
-from .discrete import chord_command, on_rows, row_excess, synchronised_slack
+from .discrete import CHORD_ITERATIONS, VelocityRows, chord_command, on_rows, row_excess, synchronised_slack
 from .tangent import POLAR_ITERATIONS, DampedPseudoInverse, aligned_basis_sym, box_share_sym
 
 RISKS = ("var", "cvar", "cantelli", "exact", "none")
@@ -228,13 +228,16 @@ class ConstraintManifold:
 
         Every attribute counts but those in ``NUMBERS_ONLY``: the constraints as CasADi serialises
         their expressions (with their symbols, names, kinds and tolerances), the rows, the slack,
-        ``rank_tol``, the map form, the size thresholds that decide the form and the Jacobians, and
-        ``LANDED``, which the acceleration map's landing test holds.
+        ``rank_tol``, the map form, the size thresholds that decide the form and the Jacobians, the
+        iteration counts unrolled into the discrete maps (chord steps, velocity-row passes), and
+        ``LANDED``, which the acceleration map's landing test holds. The command limits, gains and
+        ``dt`` are the maps' inputs, not build inputs.
         """
         parts = [(name, _key_part(name, value)) for name, value in sorted(vars(self).items())
                  if name not in NUMBERS_ONLY]
         parts.append(("thresholds", AUTO_UNROLLED_MAX, JACOBIAN_UNROLLED_MAX, POLAR_ITERATIONS,
-                      compact.thresholds(), self.resolved_map_form, LANDED))
+                      compact.thresholds(), self.resolved_map_form, CHORD_ITERATIONS, VelocityRows.PASSES,
+                      LANDED))
         return hashlib.sha256(repr(parts).encode()).hexdigest()
 
     def _build(self) -> dict[str, ca.Function]:
@@ -410,9 +413,10 @@ class ConstraintManifold:
         def landing(ds):
             """Per slack, whether the step's rate is replaced (1.0) or kept (0.0); see slack_rates."""
             if self.slack.kind == "square":
-                # A slack that has landed sits at the round-off s + dt (-s / dt), of either sign; were the
-                # test to see that sign, a falling slack at +1e-18 would land again and one at -1e-18 fall
-                # on, and two evaluations 1e-15 apart would part by a whole step's slack.
+                # A landing slack halves (s_next below), so a falling one lands again and again, down to
+                # round-off size, where the test would see only the sign of the round-off: a slack at
+                # +1e-18 would land and one at -1e-18 fall on, and two evaluations 1e-15 apart would part
+                # by a whole step's slack. Within LANDED of zero it has landed and moves freely.
                 return ca.logic_and(s * (s + dt * ds) < 0, ca.fabs(s) > LANDED)
             return ds < -2.0 / (self.slack.beta * dt)
 
@@ -463,10 +467,21 @@ class ConstraintManifold:
                 return J_next
             return ca.horzcat(J_next[:, :nq], J_next[:, nq:] @ ca.diag(1.0 - landing(u[nq:])))
 
+        # The velocity rows' sampled viability: |dq| - v_max decays at rate K_v, as psi does (VelocityRows).
+        v_rate = ca.fmin(K_v, 1.0 / dt)
+        lo = ca.fmax(-a_max, -v_rate * (v_max + dq))
+        hi = ca.fmin(a_max, v_rate * (v_max - dq))
+        beta = box(correction[:nq], tangent[:nq], lo, hi)
+        rows_first = VelocityRows(Pinv, self.rank_tol)
         u = _clipped(chord_command(correction, tangent, beta, viability_residual, viability_jacobian, pinv, 0.5 * dt,
-                                   nq, lo, hi, box_share=box), nq, lo, hi)
+                                   nq, lo, hi, box_share=box, velocity_rows=rows_first), nq, lo, hi)
         u = ca.vertcat(u[:nq], slack_rates(u[nq:]))
-        s_next = s + dt * u[nq:]
+        # The slack advances by the half step that psi_k's bracket h(s) + dt/2 h'(s) ds gave it (to first
+        # order), so that the next step starts from the slack part this one was held to. With the full step
+        # the bracket fixes only the mean of h(s_k) and h(s_k+1) (s_k s_k+1 / 2 for the square slack): the
+        # slack keeps a neutral period-2 mode, s_k+1 = C / s_k, which the joints chatter with. The half step
+        # turns it into Heron's iteration for sqrt(C). A landing slack halves rather than sitting on zero.
+        s_next = s + 0.5 * dt * u[nq:]
         e_next = sampled_viability(u)[2]
         excess = row_excess(e_next, ca.fmax(0.0, (1 - K_c * dt) * g_rows), dt * viability_residual(u), slack_rows)
         # At a start there is no previous step: the memory that makes the first step the Euler map's

@@ -7,6 +7,10 @@ follow the discrete cascade ``psi_k = (1 - K_v dt) psi_{k-1}`` with
 ``psi_k = (e_{k+1} - (1 - K_c dt) e_k) / dt``. The paper's Euler map, on the
 same rollouts, misses by orders of magnitude more: the check can fail.
 """
+import importlib.util
+import warnings
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -14,6 +18,7 @@ import pytest
 import roscom_opt as ro
 from conftest import ARM_DX, ARM_P0, ARM_Q0, ARM_X0, arm_rollout, arm_set, needs_cc, seven_joint_arm
 from roscom_opt.plant_task import integrate
+from roscom_opt.system_file import load_system
 
 DT, K_C, K_V = 0.01, 10.0, 20.0
 STEPS = 1500
@@ -196,9 +201,10 @@ def test_a_runaway_slack_restarts_the_cascade_instead_of_failing():
 
 
 def _landing_rollout(level, steps, perturb):
-    """A 3000-step rollout of the 3-link arm; at every landing event (acceleration level: a slack that lands on
-    zero; velocity level: a slack synchronised to the state's room, or one that crosses zero) the step is run
-    again from a state moved by 1e-12, and the largest change of the command is returned, with the count."""
+    """A 3000-step rollout of the 3-link arm; at every landing event (acceleration level: a slack whose rate is
+    replaced so that it does not cross zero; velocity level: a slack synchronised to the state's room, or one
+    that crosses zero) the step is run again from a state moved by 1e-12, and the largest change of the
+    command is returned, with the count."""
     m, q, x, dx, p, v_max, a_max = _system("arm3")
     layer = ro.SafetyLayer(m, DT, level=level, velocity_limit=v_max, acceleration_limit=a_max)
     rng = np.random.default_rng(2)
@@ -213,7 +219,8 @@ def _landing_rollout(level, steps, perturb):
         after = layer._snapshot()
         s_next = layer.slack
         if level == "acceleration":
-            event = np.any((np.abs(s_next) <= 1e-12) & (np.abs(s) > 1e-12))  # landed: s + dt (-s / dt)
+            # landed: the rate replaced by -s / dt, of which the slack takes the half step (s / 2)
+            event = np.any((np.abs(s_next - 0.5 * s) <= 1e-12 * np.abs(s)) & (np.abs(s) > 1e-12))
         else:
             event = np.any(layer.outputs["s_sync"] != s) or np.any(s * s_next < 0.0)
         if event:
@@ -253,7 +260,7 @@ def test_at_the_acceleration_level_rollouts_part_smoothly_as_round_off_grows():
     """Issue 22 item 9. The acceleration-level loop of this arm amplifies any difference, e-folding about every
     60 steps (scripts/rollout_sensitivity.py): the interpreted map against itself from a start moved by 1e-13
     parts as fast as the C map does from the same start, so no implementation that is not bit-identical agrees
-    over 1e4 steps. What the map owes is no jump: both departures stay below 1e-6 for 500 steps (2e-8 now). A
+    over 1e4 steps. What the map owes is no jump: both departures stay below 1e-6 for 500 steps (2e-10 now). A
     landing slack left at +-1e-18 by round-off once split them by 0.95 rad/s^2 at step 114, from 3e-11 the step
     before (manifold.LANDED)."""
     interpreted = _arm_rollout("acceleration", False, 500)
@@ -261,3 +268,58 @@ def test_at_the_acceleration_level_rollouts_part_smoothly_as_round_off_grows():
     compiled = _arm_rollout("acceleration", True, 500)
     assert np.abs(moved - interpreted).max() <= 1e-6
     assert np.abs(compiled - interpreted).max() <= 1e-6
+
+
+def _velocity_rows_script():
+    path = Path(__file__).resolve().parents[1] / "scripts" / "velocity_rows.py"
+    spec = importlib.util.spec_from_file_location("velocity_rows", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("actions", ["sinusoid", "random"])
+@pytest.mark.parametrize("a_max", [20.0, 200.0])
+def test_velocity_rows_keep_the_line_where_the_velocity_limit_binds(a_max, actions, compiled):
+    """Issue 22 item 8: examples/three_link_line.py at the acceleration level, 3000 steps under the exact plant.
+    The velocity limits were a box that clipped the rows' correction, and the cascade's slack chattered (the line
+    drifted 5.6 mm at 20 rad/s^2 and 8.3 cm at 200 under the smooth actions); now the line stays within 2 mm and
+    every inequality, the joint speeds' included, within 5e-4 of its bound."""
+    script = _velocity_rows_script()
+    system = load_system(script.SYSTEM)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no cascade restart, no infeasible set
+        r = script.rollout(system, "acceleration", a_max, actions, compiled)
+    assert r["drift"] <= 2e-3
+    assert r["excess"] <= 5e-4
+    assert r["speeding"] <= 5e-4
+
+
+def test_a_joint_held_at_its_velocity_row_moves_the_command_continuously():
+    """Where a joint joins the velocity rows' active set the command is continuous: 1e-12 of state moves it
+    by at most 1e-6 at every step of a rollout on which some joint's command sits on its velocity bound."""
+    system = load_system(_velocity_rows_script().SYSTEM)
+    m = system.manifold
+    layer = system.layer(acceleration_limit=200.0)
+    rng = np.random.default_rng(1)
+    q, dq = system.q0.copy(), np.zeros(m.nq)
+    layer.reset(q, dq)
+    worst, held = 0.0, 0
+    for k in range(600):
+        alpha = _actions("sinusoid", k, layer.action_dim, rng)
+        before = layer._snapshot()
+        u = layer.command(alpha, q, dq)
+        after = layer._snapshot()
+        rate = min(layer.K_v, 1.0 / layer.dt)
+        bound = np.minimum(layer.acceleration_limit, rate * (layer.velocity_limit - np.sign(u) * dq))
+        if np.any(np.abs(np.abs(u) - bound) <= 1e-9 * bound):
+            held += 1
+            layer._restore(before)
+            direction = rng.standard_normal(m.nq)
+            moved = layer.command(alpha, q + 1e-12 * direction, dq + 1e-12 * direction)
+            worst = max(worst, float(np.max(np.abs(moved - u))))
+            layer._restore(after)
+        q, dq = integrate("acceleration", q, dq, u, DT)
+    assert held >= 20
+    assert worst <= 1e-6

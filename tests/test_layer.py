@@ -229,7 +229,9 @@ def test_infeasible_qp_falls_back_or_raises():
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
 def test_qp_mode_runs_the_compiled_step_and_equals_the_interpreted_path(level, monkeypatch):
     """QP mode compiles no library of its own (the null-space step's, projected in Python), and from the
-    same state it commands what the interpreted QP layer commands."""
+    same state it commands what the interpreted QP layer commands. At the acceleration level the QP's rows
+    are the map's sampled bound, which its command meets wherever the box leaves room: an obstacle driven at
+    the elbow faster than the box lets the arm give way makes it project."""
     from roscom_opt import codegen
     monkeypatch.setattr(codegen, "compile_functions", lambda *a, **k: pytest.fail("a second library"))
     m = arm_set().tighten(0.99, "cvar")
@@ -237,14 +239,17 @@ def test_qp_mode_runs_the_compiled_step_and_equals_the_interpreted_path(level, m
     compiled, interpreted = ro.SafetyLayer(m, DT, compiled=True, **kw), ro.SafetyLayer(m, DT, compiled=False, **kw)
     assert compiled.compiled and not interpreted.compiled
     q, dq = ARM_Q0.copy(), np.zeros(3)
+    x, dx = ARM_X0.copy(), None
+    if level == "acceleration":
+        x, dx = 0.5 * np.array([np.cos(q[0]), np.sin(q[0])]) + np.array([0.3, 0.0]), np.array([-1.0, 0.0])
     for layer in (compiled, interpreted):
-        layer.reset(q, dq, ARM_X0, ARM_P0)
+        layer.reset(q, dq, x, ARM_P0, dx)
     rng = np.random.default_rng(2)
     projected = 0
     for _ in range(150):
         alpha = rng.uniform(-1, 1, 3)
-        u = compiled.command(alpha, q, dq, ARM_X0, None, ARM_P0)
-        np.testing.assert_allclose(u, interpreted.command(alpha, q, dq, ARM_X0, None, ARM_P0), rtol=1e-9, atol=1e-10)
+        u = compiled.command(alpha, q, dq, x, dx, ARM_P0)
+        np.testing.assert_allclose(u, interpreted.command(alpha, q, dq, x, dx, ARM_P0), rtol=1e-9, atol=1e-10)
         projected += compiled.diagnostics["qp_status"] != "reference feasible"
         interpreted.slack[:] = compiled.slack  # the same state next step (they part at thresholds otherwise)
         interpreted._N_prev[:] = compiled._N_prev
@@ -253,6 +258,7 @@ def test_qp_mode_runs_the_compiled_step_and_equals_the_interpreted_path(level, m
             q = q + DT * u
         else:
             q, dq = q + DT * dq + 0.5 * DT ** 2 * u, dq + DT * u
+            x = x + DT * dx
     assert projected > 5
 
 
