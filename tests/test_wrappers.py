@@ -71,7 +71,13 @@ def test_roscom_keeps_floor_violations_under_one_minus_eta_atacom_does_not():
     _, upper_r = clopper_pearson(k_r, n_r)
     lower_a, _ = clopper_pearson(k_a, n_a)
     assert upper_r <= 1 - eta, (k_r, n_r, upper_r)
-    assert lower_a > 10 * (1 - eta), (k_a, n_a, lower_a)
+    # The claim is that ATACOM breaks the promise: its lower bound clearly above 1 - eta. How far above is
+    # no property of ATACOM: on the measured parameters it chases the 5 cm noise with its command on the
+    # acceleration box on about 97% of the steps, so its rate moves with the map's details. It was 1072/5000
+    # (lower bound 0.20) while the velocity limit was a deadbeat box and the slack took its full step, and is
+    # 419/5000 (0.076) with the velocity rows and the half-step slack (docs/architecture.md, item 9); the
+    # noise-free rows hold either way. A factor of 5 states the claim with room under today's figure.
+    assert lower_a > 5 * (1 - eta), (k_a, n_a, lower_a)
 
 
 def test_atacoms_measured_radius_redrawn_each_step_is_not_a_plant_mismatch():
