@@ -257,15 +257,16 @@ def test_compiled_and_interpreted_rollouts_agree_over_ten_thousand_steps_at_the_
 
 @needs_cc
 def test_at_the_acceleration_level_rollouts_part_smoothly_as_round_off_grows():
-    """Issue 22 item 9. The acceleration-level loop of this arm amplifies any difference, e-folding about every
-    60 steps (scripts/rollout_sensitivity.py): the interpreted map against itself from a start moved by 1e-13
-    parts as fast as the C map does from the same start, so no implementation that is not bit-identical agrees
-    over 1e4 steps. What the map owes is no jump: both departures stay below 1e-6 for 500 steps (2e-10 now). A
-    landing slack left at +-1e-18 by round-off once split them by 0.95 rad/s^2 at step 114, from 3e-11 the step
-    before (manifold.LANDED)."""
-    interpreted = _arm_rollout("acceleration", False, 500)
-    moved = _arm_rollout("acceleration", False, 500, shift=1e-13 * np.array([1.0, -1.0, 0.5]))
-    compiled = _arm_rollout("acceleration", True, 500)
+    """Issue 22 item 9. The acceleration-level loop of this arm amplifies any difference, e-folding every
+    176-258 steps (scripts/rollout_sensitivity.py): the interpreted map against itself from a start moved by
+    1e-13 parts as fast as the C map does from the same start, so no implementation that is not bit-identical
+    agrees over 1e4 steps. What the map owes is no jump: both departures stay below 1e-6 for 2000 steps (2e-7
+    and 6e-9 now). A landing slack left at +-1e-18 by round-off once split them by 0.95 rad/s^2 at step 114,
+    from 3e-11 the step before (manifold.LANDED)."""
+    steps = 2000
+    interpreted = _arm_rollout("acceleration", False, steps)
+    moved = _arm_rollout("acceleration", False, steps, shift=1e-13 * np.array([1.0, -1.0, 0.5]))
+    compiled = _arm_rollout("acceleration", True, steps)
     assert np.abs(moved - interpreted).max() <= 1e-6
     assert np.abs(compiled - interpreted).max() <= 1e-6
 
