@@ -39,6 +39,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the dgemm anchor is single
 
 import sys  # noqa: E402
 import time  # noqa: E402
+import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -230,6 +231,9 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
     names = ("command", "step", *solvers) + (("acceleration",) if accel else ())
     times = {k: np.empty(steps) for k in names}
     c, ptr = layer._c, layer._pointers
+    # The states are the benchmark's: the step is timed a second time from where the command left it, and
+    # the acceleration layer is held at rest, so neither plant follows its own prediction.
+    warnings.simplefilter("ignore", ro.errors.PlantMismatchWarning)
     for i in range(steps):
         alpha = rng.uniform(-1, 1, layer.action_dim)
         t = clock()
