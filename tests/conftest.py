@@ -62,6 +62,13 @@ ARM_P0 = np.array([1.2])
 ARM_DX = np.array([0.1, -0.05])  # the obstacle's velocity in the rollouts
 
 
+def arm_actions(kind, k, n, rng):
+    """The rollouts' actions: uniform in [-1, 1] (``rng``), or a smooth sinusoid of the step ``k``."""
+    if kind == "random":
+        return rng.uniform(-1.0, 1.0, n)
+    return np.sin(0.02 * k * (1.0 + np.arange(n)))
+
+
 def arm_rollout(m, level, compiled, steps, shift=0.0, dt=0.01, velocity_limit=2.0, acceleration_limit=20.0):
     """Commands of a rollout of the 3-link arm from ARM_Q0 + shift under the exact plant: 1000 random
     actions (seeded), then 1000 smooth ones, repeated (tests/test_discrete.py, scripts/rollout_sensitivity.py)."""
@@ -74,8 +81,7 @@ def arm_rollout(m, level, compiled, steps, shift=0.0, dt=0.01, velocity_limit=2.
     layer.reset(q, dq, x, ARM_P0, ARM_DX)
     us = np.empty((steps, m.nq))
     for k in range(steps):
-        alpha = rng.uniform(-1.0, 1.0, layer.action_dim) if k % 2000 < 1000 else \
-            np.sin(0.02 * k * (1.0 + np.arange(layer.action_dim)))
+        alpha = arm_actions("random" if k % 2000 < 1000 else "sinusoid", k, layer.action_dim, rng)
         us[k] = layer.command(alpha, q, dq, x, ARM_DX, ARM_P0)
         q, dq = integrate(level, q, dq, us[k], dt)
         x = x + dt * ARM_DX

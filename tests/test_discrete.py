@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import roscom_opt as ro
-from conftest import ARM_DX, ARM_P0, ARM_Q0, ARM_X0, arm_rollout, arm_set, needs_cc, seven_joint_arm
+from conftest import ARM_DX, ARM_P0, ARM_Q0, ARM_X0, arm_actions, arm_rollout, arm_set, needs_cc, seven_joint_arm
 from roscom_opt.plant_task import integrate
 from roscom_opt.system_file import load_system
 
@@ -29,12 +29,6 @@ def _system(name):
         return arm_set().tighten(0.99, "cvar"), ARM_Q0, ARM_X0, ARM_DX, ARM_P0, 2.0, 20.0
     m, q0 = seven_joint_arm()
     return m, q0, np.zeros(0), np.zeros(0), np.zeros(1), 1.5, 10.0
-
-
-def _actions(kind, k, n, rng):
-    if kind == "random":
-        return rng.uniform(-1.0, 1.0, n)
-    return np.sin(0.02 * k * (1.0 + np.arange(n)))
 
 
 def _misses(name, level, actions, discretisation, steps=STEPS, mode="nullspace"):
@@ -51,7 +45,7 @@ def _misses(name, level, actions, discretisation, steps=STEPS, mode="nullspace")
     psi = None
     worst, closest, free = 0.0, np.inf, 0
     for k in range(steps):
-        u = layer.command(_actions(actions, k, layer.action_dim, rng), q, dq, x, dx, p)
+        u = layer.command(arm_actions(actions, k, layer.action_dim, rng), q, dq, x, dx, p)
         room = discretisation == "euler" or layer.diagnostics["predicted_excess"] == 0.0
         q, dq = integrate(level, q, dq, u, DT)
         x = x + DT * dx
@@ -212,7 +206,7 @@ def _landing_rollout(level, steps, perturb):
     layer.reset(q, dq, x, p, dx)
     worst, events = 0.0, 0
     for k in range(steps):
-        alpha = _actions("random" if k % 1000 < 500 else "sinusoid", k, layer.action_dim, rng)
+        alpha = arm_actions("random" if k % 1000 < 500 else "sinusoid", k, layer.action_dim, rng)
         s = layer.slack.copy()
         before = layer._snapshot()
         u = layer.command(alpha, q, dq, x, dx, p)
@@ -308,7 +302,7 @@ def test_a_joint_held_at_its_velocity_row_moves_the_command_continuously():
     layer.reset(q, dq)
     worst, held = 0.0, 0
     for k in range(600):
-        alpha = _actions("sinusoid", k, layer.action_dim, rng)
+        alpha = arm_actions("sinusoid", k, layer.action_dim, rng)
         before = layer._snapshot()
         u = layer.command(alpha, q, dq)
         after = layer._snapshot()
