@@ -1,7 +1,9 @@
 """Where the compiled ``SafetyLayer.command`` spends its time, part by part (issue 19's systems).
 
 For each system of ``qp_anchor.py`` (default: the KUKA scenes with 64 and 100 rows and the 7 x 35
-chain), at the velocity level with the discrete map, as ``qp_anchor.py`` runs it:
+chain), with the discrete map, at the velocity level as ``qp_anchor.py`` runs it, or with ``--level
+acceleration`` at the acceleration level (acceleration limit 20, the double integrator under the
+zero-order hold, so that the joints move and meet their velocity rows):
 
 - ``command`` and ``step`` are medians of interleaved calls, in this process: the layer's command,
   and the compiled step alone (one foreign call, no staging); their difference is the Python side
@@ -34,7 +36,7 @@ are timed interleaved on the same states, in one process, so that the load hits 
 largest difference of their commands is printed (0 where the change kept the bits).
 
     python benchmarks/step_profile.py [--systems kuka64,kuka100,7x35] [--steps 5000] [--before CHECKOUT]
-                                      [--quick] [--out ...]
+                                      [--level velocity|acceleration] [--quick] [--out ...]
 """
 from __future__ import annotations
 
@@ -67,38 +69,71 @@ PARTS = ("factor", "solves", "projection", "polar", "rows e", "Jacobian", "map g
 _SIGNATURE = re.compile(r"/\* (\w+):\([^\n]*\n(?:static )?int casadi_(f\d+)\(")
 
 
-def layer_for(name: str):
+ACCELERATION_LIMIT = 20.0
+OUTPUT = {"velocity": "step_profile", "acceleration": "step_profile_acceleration"}
+
+
+def new_layer(m, level: str):
+    if level == "velocity":
+        return ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
+    return ro.SafetyLayer(m, dt=DT, level="acceleration", velocity_limit=V_MAX,
+                          acceleration_limit=ACCELERATION_LIMIT, compiled=True)
+
+
+def layer_for(name: str, level: str):
     m, q0 = build(name)
-    layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
-    layer.reset(q0)
+    layer = new_layer(m, level)
+    layer.reset(q0, dq0=np.zeros(m.nq))
     return m, q0, layer
 
 
-def run_steps(layer, q0, steps: int, seed: int = 0, alone: bool = True) -> dict:
+class Plant:
+    """The exact plant the layer models: ``q += dt u`` (velocity level), the ZOH double integrator (acceleration)."""
+
+    def __init__(self, q0, level: str):
+        self.q, self.dq, self._acceleration = q0.copy(), np.zeros_like(q0), level == "acceleration"
+
+    def state(self) -> tuple:
+        return (self.q, self.dq) if self._acceleration else (self.q,)
+
+    def apply(self, u) -> None:
+        if self._acceleration:
+            self.q = self.q + DT * self.dq + 0.5 * DT ** 2 * u
+            self.dq = self.dq + DT * u
+        else:
+            self.q = self.q + DT * u
+
+
+def run_steps(layer, q0, steps: int, level: str, seed: int = 0, alone: bool = True) -> dict:
     """``steps`` commands along a random-action trajectory, each followed by the same step as one foreign call
-    (``alone``; else the commands only)."""
+    (``alone``; else the commands only). The lone step starts from the workspace the command left and
+    the workspace is put back after it, so that the trajectory is the commands' own."""
     rng = np.random.default_rng(seed)
     c, ptr = layer._c, layer._pointers
+    dq = ptr["dq"] if level == "acceleration" else None
     clock = time.perf_counter_ns
     command, step = np.empty(steps), np.empty(steps)
-    q = q0.copy()
+    saved = np.empty_like(c.memory)
+    plant = Plant(q0, level)
     for i in range(steps):
         alpha = rng.uniform(-1, 1, layer.action_dim)
         t = clock()
-        u = layer.command(alpha, q)
+        u = layer.command(alpha, *plant.state())
         command[i] = clock() - t
         if alone:
+            saved[:] = c.memory
             t = clock()
-            c.step(ptr["alpha"], ptr["q"], None, None, None, None, ptr["command"])
+            c.step(ptr["alpha"], ptr["q"], dq, None, None, None, ptr["command"])
             step[i] = clock() - t
-        q = q + DT * u
+            c.memory[:] = saved
+        plant.apply(u)
     return {"command": stats(command / 1e3), "step": stats(step / 1e3)}
 
 
-def function_names(m) -> dict[str, str]:
+def function_names(m, level: str) -> dict[str, str]:
     """``fN`` -> the name of the Function that CasADi's ``casadi_fN`` implements, from the generated C."""
     with tempfile.TemporaryDirectory() as tmp:
-        ControllerSource(m, "velocity", "discrete", CompiledStep.NAME).write_step(Path(tmp), "step_profile")
+        ControllerSource(m, level, "discrete", CompiledStep.NAME).write_step(Path(tmp), "step_profile")
         text = (Path(tmp) / f"{CompiledStep.NAME}_functions.c").read_text()
     return {symbol: name for name, symbol in _SIGNATURE.findall(text)}
 
@@ -122,19 +157,19 @@ def part_of(dso: str, symbol: str, names: dict[str, str]) -> str | None:
     if symbol.startswith(prefix + "_f"):
         name = names.get(symbol[len(prefix) + 1:], "")
         return {"e": "rows e", "jacobians": "Jacobian"}.get(name) or part_of(dso, name, names) or "other Functions"
-    if symbol.startswith(prefix + "discrete_velocity_map") or symbol.startswith(prefix + "_"):
+    if symbol.startswith(prefix + "discrete_") or symbol.startswith(prefix + "_"):
         return "map glue"  # the map's body (casadi_f0, inlined in its entry point) and CasADi's helpers
     return "controller"
 
 
-def profile(name: str, steps: int, names: dict[str, str]) -> dict[str, float] | None:
+def profile(name: str, steps: int, level: str, names: dict[str, str]) -> dict[str, float] | None:
     """Microseconds of CPU time per step in each part, by ``perf record`` of a child that runs the steps."""
     perf = shutil.which("perf")
     if perf is None:
         return None
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "perf.data"
-        child = [sys.executable, __file__, "--child", name, "--steps", str(steps)]
+        child = [sys.executable, __file__, "--child", name, "--steps", str(steps), "--level", level]
         done = subprocess.run([perf, "record", "-q", "-e", "cpu-clock:u", "-F", "5000", "-o", str(data), "--", *child],
                               capture_output=True, text=True)
         if done.returncode != 0:
@@ -153,9 +188,9 @@ def profile(name: str, steps: int, names: dict[str, str]) -> dict[str, float] | 
     return parts
 
 
-def child(name: str, steps: int) -> None:
-    _, q0, layer = layer_for(name)
-    times = run_steps(layer, q0, steps, alone=False)
+def child(name: str, steps: int, level: str) -> None:
+    _, q0, layer = layer_for(name, level)
+    times = run_steps(layer, q0, steps, level, alone=False)
     print(f"profiled: {steps} commands, median {times['command']['median_us']:.1f} us")
 
 
@@ -163,40 +198,38 @@ _BUILD_BEFORE = """
 import sys
 sys.path.insert(0, {bench!r})
 import roscom_opt as ro
-from qp_anchor import DT, V_MAX, build
+from step_profile import build, new_layer
 from roscom_opt.controller import CompiledStep
 m, q0 = build({name!r})
-layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
-CompiledStep(m, "velocity", "discrete", layer.step_options(), directory={directory!r})
+CompiledStep(m, {level!r}, "discrete", new_layer(m, {level!r}).step_options(), directory={directory!r})
 """
 
 
-def against(name: str, checkout: Path, steps: int, seed: int = 0) -> dict:
+def against(name: str, checkout: Path, steps: int, level: str, seed: int = 0) -> dict:
     """This checkout's command and ``checkout``'s library's, interleaved on the same states (see ``--before``)."""
-    m, q0, layer = layer_for(name)
+    m, q0, layer = layer_for(name, level)
     with tempfile.TemporaryDirectory() as tmp:
-        code = _BUILD_BEFORE.format(bench=str(Path(__file__).resolve().parent), name=name, directory=tmp)
+        code = _BUILD_BEFORE.format(bench=str(Path(__file__).resolve().parent), name=name, level=level, directory=tmp)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(checkout), os.environ.get("PYTHONPATH", "")]))
         subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True)
-        earlier = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
-        step = CompiledStep(m, "velocity", "discrete", earlier.step_options(), directory=tmp)
-        earlier._c = step
+        earlier = new_layer(m, level)
+        earlier._c = CompiledStep(m, level, "discrete", earlier.step_options(), directory=tmp)
         earlier._bind_compiled_step()
-        earlier.reset(q0)
+        earlier.reset(q0, dq0=np.zeros(m.nq))
         rng = np.random.default_rng(seed)
         clock = time.perf_counter_ns
         now, then = np.empty(steps), np.empty(steps)
-        q, difference = q0.copy(), 0.0
+        plant, difference = Plant(q0, level), 0.0
         for i in range(steps):
             alpha = rng.uniform(-1, 1, layer.action_dim)
             t = clock()
-            u = layer.command(alpha, q)
+            u = layer.command(alpha, *plant.state())
             now[i] = clock() - t
             t = clock()
-            u_before = earlier.command(alpha, q)
+            u_before = earlier.command(alpha, *plant.state())
             then[i] = clock() - t
             difference = max(difference, float(np.abs(u - u_before).max()))
-            q = q + DT * u
+            plant.apply(u)
     return {"command": stats(now / 1e3), "before": stats(then / 1e3), "max_command_difference": difference}
 
 
@@ -204,10 +237,12 @@ def main(argv=None):
     ap = parser(__doc__, 5000)
     ap.add_argument("--systems", default=SYSTEMS, help=f"comma-separated (default {SYSTEMS})")
     ap.add_argument("--before", type=Path, default=None, help="another checkout's root: its step against this one's")
+    ap.add_argument("--level", choices=("velocity", "acceleration"), default="velocity",
+                    help="the layer's command level (default velocity)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # the profiled process
     args = ap.parse_args(argv)
     if args.child:
-        return child(args.child, args.steps)
+        return child(args.child, args.steps, args.level)
     systems = ["7x35"] if args.quick else args.systems.split(",")
     steps = 200 if args.quick else args.steps
     results = {}
@@ -215,23 +250,23 @@ def main(argv=None):
         print(f"{'system':8s} {'rows':>4s} {'before':>8s} {'now':>8s} {'now/before':>10s} {'max |du|':>9s}"
               f"   (medians of interleaved commands, us; before: {args.before})")
         for name in systems:
-            r = results[name] = against(name, args.before, steps)
+            r = results[name] = against(name, args.before, steps, args.level)
             before, now = r["before"]["median_us"], r["command"]["median_us"]
             print(f"{name:8s} {build(name)[0].n_rows:4d} {before:8.1f} {now:8.1f} {now / before:10.2f} "
                   f"{r['max_command_difference']:9.1e}", flush=True)
-        write_json("step_profile", results, args.out, argv)
+        write_json(OUTPUT[args.level], results, args.out, argv)
         return None
     print(f"{'system':8s} {'rows':>4s} {'command':>8s} {'step':>7s} {'Python':>7s} "
           + " ".join(f"{p:>10s}" for p in PARTS) + f" {'sum':>7s}   (us a step; parts: CPU time by perf)")
     for name in systems:
-        m, q0, layer = layer_for(name)
-        times = run_steps(layer, q0, steps)
-        parts = profile(name, steps, function_names(m))
+        m, q0, layer = layer_for(name, args.level)
+        times = run_steps(layer, q0, steps, args.level)
+        parts = profile(name, steps, args.level, function_names(m, args.level))
         command, step = times["command"]["median_us"], times["step"]["median_us"]
         results[name] = dict(times, rows=m.n_rows, joints=m.nq, parts=parts, python_us=command - step)
         shown = " ".join(f"{parts[p]:10.1f}" for p in PARTS) + f" {sum(parts.values()):7.1f}" if parts else "(no perf)"
         print(f"{name:8s} {m.n_rows:4d} {command:8.1f} {step:7.1f} {command - step:7.1f} {shown}", flush=True)
-    write_json("step_profile", results, args.out, argv)
+    write_json(OUTPUT[args.level], results, args.out, argv)
 
 
 if __name__ == "__main__":

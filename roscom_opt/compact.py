@@ -314,6 +314,30 @@ def _if_damped(factor: ca.Function) -> ca.Function:
     return ca.Function.if_else(f"if_damped_{size}", damped, kept)
 
 
+def _damped_where_needed(factor: ca.Function, operands, rank_tol: float):
+    """The damping rule of :class:`~roscom_opt.tangent.DampedPseudoInverse` on ``factor``'s operands:
+    (factor, damping, smallest pivot of the undamped factor)."""
+    undamped, smallest_pivot = factor(*operands, 0.0)
+    damping = ca.fmax(0.0, rank_tol ** 2 - smallest_pivot ** 2)
+    return _if_damped(factor)(damping > 0, *operands, damping, undamped), damping, smallest_pivot
+
+
+@lru_cache(maxsize=None)
+def _if_changed(factor: ca.Function, rank_tol: float) -> ca.Function:
+    """(flag, operands..., kept factor, kept damping) -> the operands' own factor and damping where the flag
+    is set, else the kept ones: a switch over explicit operands, as :func:`_if_damped`, so that the kept
+    side factors nothing."""
+    operands = [ca.MX.sym(factor.name_in(i), factor.sparsity_in(i)) for i in range(factor.n_in() - 1)]
+    kept_L, kept_damping = ca.MX.sym("kept_L", factor.sparsity_out(0)), ca.MX.sym("kept_damping")
+    inputs = operands + [kept_L, kept_damping]
+    names = [factor.name_in(i) for i in range(len(operands))] + ["kept_L", "kept_damping"]
+    L, damping, _ = _damped_where_needed(factor, operands, rank_tol)
+    size = "_".join(str(factor.nnz_in(i)) for i in range(len(operands)))
+    fresh = ca.Function(f"refactored_{size}", inputs, [L, damping], names, ["L", "damping"])
+    kept = ca.Function(f"kept_factor_{size}", inputs, [kept_L, kept_damping], names, ["L", "damping"])
+    return ca.Function.if_else(f"if_changed_{size}", fresh, kept)
+
+
 class CompactPseudoInverse:
     """:class:`~roscom_opt.tangent.DampedPseudoInverse`, the same rule, as calls of Functions emitted once.
 
@@ -327,7 +351,8 @@ class CompactPseudoInverse:
     with the same numbers as computing it always.
     """
 
-    def __init__(self, J: ca.MX, rank_tol: float, damping: ca.MX | None = None, nq: int | None = None):
+    def __init__(self, J: ca.MX, rank_tol: float, damping: ca.MX | None = None, nq: int | None = None,
+                 kept: "tuple[ca.MX, CompactPseudoInverse] | None" = None):
         self.J, self._nq = J, nq
         m = J.size1()
         self._lowrank = nq is not None and lowrank(m, nq)
@@ -342,16 +367,22 @@ class CompactPseudoInverse:
         else:
             self._key = _key(J.sparsity())
             factor, operands = _gram_factor(self._key), (J,)
-        if damping is None:
-            undamped, self.smallest_pivot = factor(*operands, 0.0)
-            damping = ca.fmax(0.0, rank_tol ** 2 - self.smallest_pivot ** 2)
-            self._L = _if_damped(factor)(damping > 0, *operands, damping, undamped)
+        if kept is not None:
+            changed, other = kept
+            self._L, damping = _if_changed(factor, rank_tol)(changed, *operands, other._L, other.damping)
+        elif damping is None:
+            self._L, damping, self.smallest_pivot = _damped_where_needed(factor, operands, rank_tol)
         else:
             self._L = factor(*operands, damping)[0]
         self.damping = damping
 
     def at(self, J: ca.MX) -> "CompactPseudoInverse":
         return CompactPseudoInverse(J, 0.0, self.damping, self._nq)
+
+    def refactored(self, J: ca.MX, rank_tol: float, changed: ca.MX) -> "CompactPseudoInverse":
+        """:meth:`~roscom_opt.tangent.DampedPseudoInverse.refactored`: ``J`` equals this ``J`` wherever
+        ``changed`` is false, and there its factorisation is not run at all (a switch)."""
+        return CompactPseudoInverse(J, rank_tol, nq=self._nq, kept=(changed, self))
 
     def apply(self, B: ca.MX) -> ca.MX:
         if not self._lowrank:

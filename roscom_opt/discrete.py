@@ -69,15 +69,14 @@ def chord_command(correction, tangent, beta, residual: Callable, jacobian: Calla
     first taken out of the correction (:class:`VelocityRows`). SX or MX alike: ``pinv`` and ``box_share`` are of the manifold's form.
     """
     w = correction
-    J = jacobian(w + beta * tangent)
-    step = pinv.at(J)
+    step = pinv.at(jacobian(w + beta * tangent))
     for _ in range(iterations):
         w = w - step.apply(residual(w + beta * tangent)) / sensitivity
         beta = ca.fmin(beta, box_share(w[:nq], tangent[:nq], lo, hi))
     u = w + beta * tangent
     if velocity_rows is None:
         return u
-    return velocity_rows.hold(u, residual, J, sensitivity, nq, lo, hi)
+    return velocity_rows.hold(u, residual, step, sensitivity, nq, lo, hi)
 
 
 class VelocityRows:
@@ -90,7 +89,9 @@ class VelocityRows:
     the constraint rows' sampled targets are met by the others: ``PASSES`` chord steps on the rows'
     Jacobian with the held joints' columns removed, minimum-norm in the free joints and the slack
     rates (an active set; a joint joins it where it reaches its bound, so the command is continuous
-    there). Where both are feasible both hold.
+    there). Where both are feasible both hold. A pass that finds no joint outside the box is one more
+    chord step: its Jacobian is the chord's, so it reuses the chord's factor instead of factoring again
+    (``refactored``); the passes then cost a factorisation only where a joint is held.
 
     Where they conflict (the free columns lose rank, or need more than the acceleration limit), the
     velocity rows keep priority and the constraint rows get the damped least-squares compromise,
@@ -102,11 +103,12 @@ class VelocityRows:
 
     PASSES = 3
 
-    def __init__(self, pseudo_inverse: Callable, rank_tol: float):
-        self._pinv, self._rank_tol = pseudo_inverse, rank_tol
+    def __init__(self, rank_tol: float):
+        self._rank_tol = rank_tol
 
-    def hold(self, u, residual: Callable, J, sensitivity, nq: int, lo, hi):
-        """``u`` with its joints held in ``[lo, hi]`` where the rows allow; ``J`` the chord's factorised Jacobian.
+    def hold(self, u, residual: Callable, chord: DampedPseudoInverse, sensitivity, nq: int, lo, hi):
+        """``u`` with its joints held in ``[lo, hi]`` where the rows allow; ``chord`` the chord's factorised
+        pseudo-inverse (of the manifold's form), whose Jacobian the passes mask.
 
         Where the free columns come close to losing rank without reaching the damping's threshold, the
         passes can amplify the residual into huge (or non-finite) commands; the held command is then
@@ -116,16 +118,20 @@ class VelocityRows:
             return ca.vertcat(ca.fmin(ca.fmax(v[:nq], lo), hi), v[nq:])
 
         start = u
+        J = chord.J
         J_q = J[:, :nq]
         for _ in range(self.PASSES):
             a = u[:nq]
             held = ca.fmin(ca.fmax(a, lo), hi) - a  # zero on the free joints
-            free = ca.vertcat(held == 0, type(u).ones(u.numel() - nq))
-            J_free = ca.horzcat(J_q @ ca.diag(free[:nq]), J[:, nq:])
-            move = -self._pinv(J_free, self._rank_tol).apply(residual(u) / sensitivity + J_q @ held)
+            free = held == 0
+            J_free = ca.horzcat(J_q @ ca.diag(free), J[:, nq:])
+            masked = chord.refactored(J_free, self._rank_tol, ca.mmax(ca.fabs(held)) > 0)
+            move = -masked.apply(residual(u) / sensitivity + J_q @ held)
             u = u + ca.vertcat(held, type(u).zeros(u.numel() - nq)) + move  # move is 0 on held joints
         better = ca.mmax(ca.fabs(residual(clipped(u)))) <= ca.mmax(ca.fabs(residual(clipped(start))))
-        return ca.if_else(better, u, start, True)  # a NaN compares False: the plain clip
+        # A NaN compares False: the plain clip. Both sides are computed already, so the select is element-wise:
+        # a short-circuit switch would make each side a Function of the map's inputs and compute it again.
+        return ca.if_else(better, u, start)
 
 
 def on_rows(values, elsewhere, rows: list[int]):

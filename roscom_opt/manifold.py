@@ -472,7 +472,7 @@ class ConstraintManifold:
         lo = ca.fmax(-a_max, -v_rate * (v_max + dq))
         hi = ca.fmin(a_max, v_rate * (v_max - dq))
         beta = box(correction[:nq], tangent[:nq], lo, hi)
-        rows_first = VelocityRows(Pinv, self.rank_tol)
+        rows_first = VelocityRows(self.rank_tol)
         u = _clipped(chord_command(correction, tangent, beta, viability_residual, viability_jacobian, pinv, 0.5 * dt,
                                    nq, lo, hi, box_share=box, velocity_rows=rows_first), nq, lo, hi)
         u = ca.vertcat(u[:nq], slack_rates(u[nq:]))

@@ -78,6 +78,19 @@ class DampedPseudoInverse:
         """The same construction for a nearby ``J`` (a predicted state), reusing this damping: one Cholesky."""
         return DampedPseudoInverse(J, 0.0, self.damping)
 
+    def refactored(self, J: ca.SX, rank_tol: float, changed: ca.SX) -> "DampedPseudoInverse":
+        """The pseudo-inverse of ``J``, which equals this one's ``J`` wherever ``changed`` is false.
+
+        Where ``changed`` is set, ``J`` gets its own factor and damping, as the constructor gives them;
+        elsewhere it keeps this factor and damping. At full rank the two are the same numbers, so the
+        switch moves nothing there; it lets the compact form (:class:`~roscom_opt.compact.CompactPseudoInverse`)
+        skip the factorisation, which SX, evaluating both sides, cannot.
+        """
+        fresh = DampedPseudoInverse(J, rank_tol)
+        fresh.damping = ca.if_else(changed, fresh.damping, self.damping)
+        fresh._L = ca.if_else(changed, fresh._L, self._L)
+        return fresh
+
     def apply(self, B: ca.SX) -> ca.SX:
         """``J^+ B``."""
         return self.J.T @ cholesky_solve_sym(self._L, B)
