@@ -21,8 +21,11 @@ the multiply-adds of the map's linear algebra per step by the cost model of its 
 factor ``m n^2`` twice, solves ``4 m n`` a column for the correction, the chord steps and the
 projection's ``k`` columns, the polar step ``3 nz k^2 + 10 k^3``; the dense form ``m^2 nz / 2 + m^3 / 6``
 a factor, ``m^2 + m nz`` a column) with the GFlop/s they make at the step's median, beside a
-single-thread dgemm (numpy, 256 x 256) timed in the same run. ``--acceleration`` also times the
-acceleration-level layer's command at the same states, at rest.
+single-thread dgemm (numpy, 256 x 256) timed in the same run. ``command_qp``: QP mode's command
+(``SafetyLayer(..., mode="qp", qp_solver="daqp")``, velocity level, the same compiled library) at the
+same state and action, interleaved with the rest; ``qp_over_map_daqp`` is its median over the sum of
+the command's and DAQP's medians (issue 19: QP mode costs at most the map plus one DAQP solve).
+``--acceleration`` also times the acceleration-level layer's command at the same states, at rest.
 
 A package without this benchmark's kernels runs it too, for a before-and-after in one scene:
 ``git worktree add /tmp/before COMMIT && PYTHONPATH=/tmp/before python benchmarks/qp_anchor.py ...``.
@@ -217,6 +220,8 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
     compile_s = time.perf_counter() - t0
+    # QP mode projects the null-space step's command: the same sources, so the cached library, no compile.
+    qp_layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True, mode="qp", qp_solver="daqp")
     accel = ro.SafetyLayer(m, dt=DT, level="acceleration", velocity_limit=V_MAX, acceleration_limit=20.0,
                            compiled=True) if acceleration else None
     equality = np.array([not r.has_slack for r in m.rows])
@@ -224,11 +229,12 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     q = q0.copy()
     layer.reset(q)
+    qp_layer.reset(q)
     if accel is not None:
         accel.reset(q, dq0=np.zeros(m.nq))
     clock = time.perf_counter_ns
     solvers = [k for k, module in SOLVERS.items() if importlib.util.find_spec(module) is not None]
-    names = ("command", "step", *solvers) + (("acceleration",) if accel else ())
+    names = ("command", "step", *solvers, "command_qp") + (("acceleration",) if accel else ())
     times = {k: np.empty(steps) for k in names}
     c, ptr = layer._c, layer._pointers
     # The states are the benchmark's: the step is timed a second time from where the command left it, and
@@ -251,6 +257,9 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
             t = clock()
             solve(*data)
             times[solver][i] = clock() - t
+        t = clock()  # QP mode at the same state and action (its own slack and basis, which follow that state)
+        qp_layer.command(alpha, q)
+        times["command_qp"][i] = clock() - t
         if accel is not None:  # the acceleration level at the same state, at rest
             t = clock()
             accel.command(alpha, q, np.zeros(m.nq))
@@ -263,7 +272,9 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
                   multiply_adds=macs, gflops=2 * macs / (result["step"]["median_us"] * 1e3),
                   build_s=built, compile_s=compile_s,
                   ratio_daqp=result["command"]["median_us"] / result["daqp"]["median_us"] if "daqp" in result
-                  else None)
+                  else None,
+                  qp_over_map_daqp=result["command_qp"]["median_us"]
+                  / (result["command"]["median_us"] + result["daqp"]["median_us"]) if "daqp" in result else None)
     return result
 
 
@@ -288,7 +299,8 @@ def main(argv=None):
     results = {"dgemm_gflops_before": dgemm_gflops()}
     print(f"single-thread dgemm 256: {results['dgemm_gflops_before']:.1f} GFlop/s")
     print(f"{'system':12s} {'rows':>4s} {'n':>3s} {'form':>8s} {'MACs':>8s} {'command':>8s} {'step':>8s} "
-          f"{'GFlop/s':>7s} {'DAQP':>7s} {'cmd/DAQP':>8s} {'ProxQP':>7s} {'OSQP':>7s} {'compile s':>9s}")
+          f"{'GFlop/s':>7s} {'DAQP':>7s} {'cmd/DAQP':>8s} {'ProxQP':>7s} {'OSQP':>7s} {'QP mode':>8s} "
+          f"{'QP/(cmd+DAQP)':>13s} {'compile s':>9s}")
     for name in systems:
         r = measure(name, steps, args.acceleration)
         results[name] = r
@@ -297,6 +309,7 @@ def main(argv=None):
         print(f"{name:12s} {r['rows']:4d} {r['joints']:3d} {form:>8s} {r['multiply_adds']:8d} "
               f"{r['command']['median_us']:8.1f} {r['step']['median_us']:8.1f} {r['gflops']:7.2f} "
               f"{anchor['daqp']} {r['ratio_daqp'] or float('nan'):8.2f} {anchor['proxqp']} {anchor['osqp']} "
+              f"{r['command_qp']['median_us']:8.1f} {r['qp_over_map_daqp'] or float('nan'):13.2f} "
               f"{r['compile_s']:9.1f}"
               + (f"  acceleration {r['acceleration']['median_us']:.1f}" if "acceleration" in r else ""), flush=True)
     results["dgemm_gflops_after"] = dgemm_gflops()

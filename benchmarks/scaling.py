@@ -16,7 +16,10 @@ joints; and ``--extra`` systems: 50 joints x 10 rows (a target of issue 12), BEN
   ``SafetyLayer`` compiles (``LAYER_FUNCTIONS``): C generation, then the compiler exactly as
   ``roscom_opt.codegen.compile_shared`` runs it (``-O2 -fPIC -shared``), its wall time and its peak
   resident memory (GNU ``/usr/bin/time -f %M``, the largest of the compiler's processes; without it
-  ``os.wait4``'s ``ru_maxrss``, an upper bound that includes this process's own size);
+  ``os.wait4``'s ``ru_maxrss``, an upper bound that includes this process's own size), and its CPU
+  seconds (``gcc_cpu_s``: user + system of the compiler's processes, ``os.wait4``'s rusage, which
+  counts every descendant that was waited for; wall time moves with the load, this much less), beside
+  the generation's (``generate_cpu_s``, this process's ``time.process_time``);
 - ``compiled_map``: the bare compiled map, bound once (``fastcall.BoundFunction``) and triggered on
   the home pose;
 - ``daqp``: the anchor, a persistent DAQP workspace (``qp_anchor.Filters``) solving the QP filter on the
@@ -96,9 +99,9 @@ def time_layer(layer, q0, budget_s, max_steps, seed=0):
 def compile_measured(m, directory: Path):
     """Generate and compile the layer's Functions in ``directory``; times, the compiler's peak memory, the map."""
     fns = {name: m.functions[name] for name in LAYER_FUNCTIONS}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     source = codegen.generate(fns.values(), directory)
-    gen_s = time.perf_counter() - t0
+    gen_s, gen_cpu = time.perf_counter() - t0, time.process_time() - c0
     library = directory / "roscom_manifold.so"
     cmd = [codegen.find_compiler(), *codegen.CFLAGS, str(source), "-o", str(library), "-lm"]
     report = directory / "peak_kb.txt"
@@ -113,7 +116,9 @@ def compile_measured(m, directory: Path):
         raise RuntimeError(f"{' '.join(timed)} failed with status {status}")
     peak_kb = float(report.read_text().split()[-1]) if TIME else usage.ru_maxrss
     loaded = codegen.load(library, [LAYER_FUNCTIONS[0]])[LAYER_FUNCTIONS[0]]
+    gcc_cpu = usage.ru_utime + usage.ru_stime
     return {"generate_s": gen_s, "gcc_s": gcc_s, "compile_functions_s": gen_s + gcc_s,
+            "generate_cpu_s": gen_cpu, "gcc_cpu_s": gcc_cpu, "compile_functions_cpu_s": gen_cpu + gcc_cpu,
             "gcc_peak_mb": peak_kb / 1024, "peak_from": "/usr/bin/time" if TIME else "wait4 (an upper bound)",
             "c_bytes": source.stat().st_size}, loaded
 
@@ -197,7 +202,7 @@ def plot(results, path: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.ticker import NullFormatter, ScalarFormatter
-    fig, axes = plt.subplots(1, 4, figsize=(20, 4.3))
+    fig, axes = plt.subplots(1, 5, figsize=(25, 4.3))
     for ax, family, xkey, xlabel in ((axes[0], "joints", "joints", f"joints ({FIXED_ROWS} rows)"),
                                      (axes[1], "rows", "rows", f"constraint rows ({FIXED_JOINTS} joints)")):
         es = results[family]
@@ -223,18 +228,32 @@ def plot(results, path: Path):
     for family, marker in (("joints", "o"), ("rows", "s")):
         es = results[family]
         x = [e[family] for e in es]
-        ax.semilogy(x, [e["compile"]["compile_functions_s"] for e in es], marker + "-", label=f"compile s vs {family}")
+        ax.semilogy(x, [e["compile"]["compile_functions_s"] for e in es], marker + "-", label=f"compile wall s vs {family}")
+        ax.semilogy(x, [e["compile"]["compile_functions_cpu_s"] for e in es], marker + ":",
+                    label=f"compile CPU s vs {family}")
         ax.semilogy(x, [e["compile"]["gcc_peak_mb"] / 1e3 for e in es], marker + "--", label=f"gcc peak GB vs {family}")
     ax.axhline(30, color="grey", lw=0.5)
     ax.set_xlabel("joints (4 rows) or rows (7 joints)")
     ax.set_title("cold compile of the layer's Functions (gcc -O2)")
     ax.legend(fontsize=7)
+    # Every system, the extras (50 x 100, ...) included, against one measure of size: the cost model's work.
+    every = [e for family in ("joints", "rows", "extra") for e in results[family]]
+    macs = [e["multiply_adds"] for e in every]
     ax = axes[3]
-    for family, marker in (("joints", "o"), ("rows", "s")):
-        es = results[family]
-        ax.semilogy([e[family] for e in es], [e["gflops"] for e in es], marker + "-", label=f"compiled map vs {family}")
+    ax.loglog(macs, [e["compiled_map"]["median_us"] for e in every], "s", label="map only, compiled C")
+    ax.loglog(macs, [e["daqp"]["median_us"] for e in every], "k^", label="persistent DAQP, same rows")
+    for e, x in zip(every, macs):
+        ax.annotate(f"{e['joints']}x{e['rows']}", (x, e["compiled_map"]["median_us"]), fontsize=6)
+    ax.set_xlabel("multiply-adds of the map's linear algebra (cost model)")
+    ax.set_ylabel("median us per call")
+    ax.set_title("compiled map against its DAQP anchor, every system")
+    ax.legend(fontsize=7, loc="upper left")
+    ax = axes[4]
+    ax.loglog(macs, [e["gflops"] for e in every], "o", label="compiled map")
+    for e, x in zip(every, macs):
+        ax.annotate(f"{e['joints']}x{e['rows']}", (x, e["gflops"]), fontsize=6)
     ax.axhline(results["dgemm_gflops"], color="grey", lw=0.8, label="single-thread dgemm 256, same run")
-    ax.set_xlabel("joints (4 rows) or rows (7 joints)")
+    ax.set_xlabel("multiply-adds of the map's linear algebra (cost model)")
     ax.set_ylabel("GFlop/s (2 x the cost model's multiply-adds)")
     ax.set_title("arithmetic rate of the compiled map")
     ax.legend(fontsize=7)
@@ -267,8 +286,8 @@ def main(argv=None):
     for family, sizes in (("joints", args.joints), ("rows", args.rows), ("extra", args.extra)):
         print(f"--- vs {family} ---")
         print(f"{'n':>4} {'rows':>4} {'form':>8} {'instr':>8} {'la size':>9} {'interp cmd us':>13} "
-              f"{'interp map us':>13} {'C map us':>9} {'gen s':>6} {'gcc s':>6} {'gcc MB':>7} {'C kB':>6} "
-              f"{'other: gcc s':>12} {'MB':>6} {'map/this':>8} {'DAQP us':>8} {'GFlop/s':>7}")
+              f"{'interp map us':>13} {'C map us':>9} {'gen s':>6} {'gcc s':>6} {'cpu s':>6} {'gcc MB':>7} {'C kB':>6} "
+              f"{'other: gcc s':>12} {'MB':>6} {'map/this':>8} {'DAQP us':>8} {'map/DAQP':>8} {'GFlop/s':>7}")
         for size in [v for v in sizes.split(",") if v]:
             name = (f"{size}x{FIXED_ROWS}" if family == "joints" else f"{FIXED_JOINTS}x{size}" if family == "rows"
                     else size)
@@ -281,8 +300,9 @@ def main(argv=None):
             print(f"{n:4d} {rows:4d} {e['form']:>8} {e['instructions']:8d} {e['unrolled_size']:9d} "
                   f"{e['interpreted_command']['median_us']:13.1f} {e['interpreted_map']['median_us']:13.1f} "
                   f"{e['compiled_map']['median_us']:9.2f} {c['generate_s']:6.2f} {c['gcc_s']:6.1f} "
+                  f"{c['compile_functions_cpu_s']:6.1f} "
                   f"{c['gcc_peak_mb']:7.0f} {c['c_bytes'] / 1e3:6.0f} {other} {e['daqp']['median_us']:8.2f} "
-                  f"{e['gflops']:7.2f}", flush=True)
+                  f"{e['compiled_map']['median_us'] / e['daqp']['median_us']:8.2f} {e['gflops']:7.2f}", flush=True)
     fits = {}
     for family in ("joints", "rows"):
         es = results[family]

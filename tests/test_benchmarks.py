@@ -183,6 +183,7 @@ def test_scaling(tmp_path):
     assert [e["joints"] for e in res["joints"]] == [2, 3]
     assert [e["rows"] for e in res["rows"]] == [1, 2]
     assert any("compile" in e and e["compile"]["compile_functions_s"] > 0 for e in res["joints"])
+    assert all(e["compile"]["gcc_cpu_s"] > 0 for e in res["joints"] + res["rows"])
     for e in res["joints"] + res["rows"]:
         assert e["instructions"] > 0
         _finite_stats(e["interpreted_command"])
@@ -194,11 +195,12 @@ def test_qp_anchor(tmp_path):
     res, out = _run("qp_anchor", tmp_path, timeout=900)
     for name in ("7x35", "circle"):
         entry = res[name]
-        for key in ("command", "step", "daqp"):
+        for key in ("command", "step", "daqp", "command_qp"):
             _finite_stats(entry[key])
         assert entry["multiply_adds"] > 0 and entry["gflops"] > 0 and entry["ratio_daqp"] > 0
+        assert entry["qp_over_map_daqp"] > 0
     assert res["7x35"]["lowrank"] and res["circle"]["form"] == "unrolled"
-    assert res["dgemm_gflops_before"] > 0 and "cmd/DAQP" in out
+    assert res["dgemm_gflops_before"] > 0 and "cmd/DAQP" in out and "QP/(cmd+DAQP)" in out
 
 
 def test_step_profile(tmp_path):
@@ -239,4 +241,5 @@ def test_env_build(tmp_path):
     assert "circle" in res
     for entry in res.values():
         assert entry["layer_first_s"] > 0 and entry["layer_second_s"] > 0 and entry["env_s"] > 0
+        assert entry["form"] in ("unrolled", "compact") and entry["rows"] > 0 and entry["layer_first_cpu_s"] > 0
     assert "again" in out
