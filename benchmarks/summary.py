@@ -150,19 +150,24 @@ def training_table(doc):
 def scaling_table(doc):
     """BENCHMARKS.md section 6: one table per family (joints, rows, extra sizes)."""
     r = doc["results"]
-    header = ["| system | form | linear-algebra multiply-adds | interpreted command | compiled map | build s | "
-              "compile s (gen s) | gcc peak MB | C kB | other form: compile s, peak MB, its map / this map |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
-    lines = []
+    header = ["| system | form | linear-algebra multiply-adds | interpreted command | compiled map | DAQP, same rows | "
+              "map / DAQP | cost-model MACs | GFlop/s | build s | compile s wall (gen s) | compile CPU s | gcc peak MB | "
+              "C kB | other form: compile s wall / CPU, peak MB, its map / this map |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"Single-thread dgemm (numpy, 256), same run: {r['dgemm_gflops']:.1f} GFlop/s.", ""]
     for family in ("joints", "rows", "extra"):
         lines += header
         for e in r.get(family, []):
             c, o = e["compile"], e.get("other_form")
-            other = (f"{o['form']}: {o['compile']['compile_functions_s']:.1f} s, {o['compile']['gcc_peak_mb']:.0f} MB, "
+            other = (f"{o['form']}: {o['compile']['compile_functions_s']:.1f} / "
+                     f"{o['compile']['compile_functions_cpu_s']:.1f} s, {o['compile']['gcc_peak_mb']:.0f} MB, "
                      f"{o['ratio']:.2f}x" if o else "")
             lines.append(f"| {e['system']} | {e['form']} | {e['unrolled_size']} | {us(e['interpreted_command'])} | "
-                         f"{us(e['compiled_map'])} | {e['build_s']:.2f} | {c['compile_functions_s']:.1f} "
-                         f"({c['generate_s']:.2f}) | {c['gcc_peak_mb']:.0f} | {c['c_bytes'] / 1e3:.0f} | {other} |")
+                         f"{us(e['compiled_map'])} | {us(e['daqp'])} | "
+                         f"{e['compiled_map']['median_us'] / e['daqp']['median_us']:.2f} | {e['multiply_adds']} | "
+                         f"{e['gflops']:.2f} | {e['build_s']:.2f} | {c['compile_functions_s']:.1f} "
+                         f"({c['generate_s']:.2f}) | {c['compile_functions_cpu_s']:.1f} | {c['gcc_peak_mb']:.0f} | "
+                         f"{c['c_bytes'] / 1e3:.0f} | {other} |")
         lines.append("")
     fits = r["loglog_slopes_last4"]
     lines.append("Log-log slopes over the largest 4 sizes: " + "; ".join(
