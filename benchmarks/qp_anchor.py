@@ -24,7 +24,11 @@ a factor, ``m^2 + m nz`` a column) with the GFlop/s they make at the step's medi
 single-thread dgemm (numpy, 256 x 256) timed in the same run. ``command_qp``: QP mode's command
 (``SafetyLayer(..., mode="qp", qp_solver="daqp")``, velocity level, the same compiled library) at the
 same state and action, interleaved with the rest; ``qp_over_map_daqp`` is its median over the sum of
-the command's and DAQP's medians (issue 19: QP mode costs at most the map plus one DAQP solve).
+the command's and DAQP's medians (issue 19: QP mode costs at most the map plus one DAQP solve);
+``*_alone`` and ``qp_over_map_daqp_alone`` the same three replayed over the same steps each alone,
+with nothing in between to evict their data from the caches; and
+``qp_layer_s`` the QP layer's construction after the null-space layer's (``compile_s``, which compiles
+or loads the cached library): a second compile would show there.
 ``--acceleration`` also times the acceleration-level layer's command at the same states, at rest.
 
 A package without this benchmark's kernels runs it too, for a before-and-after in one scene:
@@ -221,7 +225,9 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
     layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True)
     compile_s = time.perf_counter() - t0
     # QP mode projects the null-space step's command: the same sources, so the cached library, no compile.
+    t0 = time.perf_counter()
     qp_layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True, mode="qp", qp_solver="daqp")
+    qp_layer_s = time.perf_counter() - t0
     accel = ro.SafetyLayer(m, dt=DT, level="acceleration", velocity_limit=V_MAX, acceleration_limit=20.0,
                            compiled=True) if acceleration else None
     equality = np.array([not r.has_slack for r in m.rows])
@@ -240,6 +246,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
     # The states are the benchmark's: the step is timed a second time from where the command left it, and
     # the acceleration layer is held at rest, so neither plant follows its own prediction.
     warnings.simplefilter("ignore", ro.errors.PlantMismatchWarning)
+    history = []  # (action, state, the QP's data) of every step, replayed below for the times alone
     for i in range(steps):
         alpha = rng.uniform(-1, 1, layer.action_dim)
         t = clock()
@@ -248,6 +255,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
         out = layer.outputs
         J = out["J_q"].reshape(m.nq, m.n_rows).T.copy()
         data = filters.data(J, out["g_rows"].copy(), rng.uniform(-V_MAX, V_MAX, m.nq))
+        history.append((alpha, q, data))
         # The same step again as one foreign call, from the state the command left (its own next step).
         t = clock()
         c.step(ptr["alpha"], ptr["q"], None, None, None, None, ptr["command"])
@@ -265,16 +273,36 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
             accel.command(alpha, q, np.zeros(m.nq))
             times["acceleration"][i] = clock() - t
         q = q + DT * u
+    # Alone: each of the two modes, then DAQP, over the same steps again with nothing in between, so
+    # that no other solver's data evicts theirs from the caches (the interleaved loop above does).
+    alone = {}
+    for key, lay in (("command_alone", layer), ("command_qp_alone", qp_layer)):
+        lay.reset(q0)
+        alone[key] = np.empty(steps)
+        for i, (alpha, q, _) in enumerate(history):
+            t = clock()
+            lay.command(alpha, q)
+            alone[key][i] = clock() - t
+    if "daqp" in solvers:
+        alone["daqp_alone"] = np.empty(steps)
+        for i, (_, _, data) in enumerate(history):
+            t = clock()
+            filters.solve_daqp(*data)
+            alone["daqp_alone"][i] = clock() - t
+    times.update(alone)
     result = {k: stats(v / 1e3) for k, v in times.items()}
     macs = multiply_adds(m)
     result.update(rows=m.n_rows, joints=m.nq, tangent_dim=m.tangent_dim, form=m.resolved_map_form,
                   lowrank=lowrank(m),
                   multiply_adds=macs, gflops=2 * macs / (result["step"]["median_us"] * 1e3),
-                  build_s=built, compile_s=compile_s,
+                  build_s=built, compile_s=compile_s, qp_layer_s=qp_layer_s,
                   ratio_daqp=result["command"]["median_us"] / result["daqp"]["median_us"] if "daqp" in result
                   else None,
                   qp_over_map_daqp=result["command_qp"]["median_us"]
-                  / (result["command"]["median_us"] + result["daqp"]["median_us"]) if "daqp" in result else None)
+                  / (result["command"]["median_us"] + result["daqp"]["median_us"]) if "daqp" in result else None,
+                  qp_over_map_daqp_alone=result["command_qp_alone"]["median_us"]
+                  / (result["command_alone"]["median_us"] + result["daqp_alone"]["median_us"])
+                  if "daqp" in result else None)
     return result
 
 
@@ -300,7 +328,8 @@ def main(argv=None):
     print(f"single-thread dgemm 256: {results['dgemm_gflops_before']:.1f} GFlop/s")
     print(f"{'system':12s} {'rows':>4s} {'n':>3s} {'form':>8s} {'MACs':>8s} {'command':>8s} {'step':>8s} "
           f"{'GFlop/s':>7s} {'DAQP':>7s} {'cmd/DAQP':>8s} {'ProxQP':>7s} {'OSQP':>7s} {'QP mode':>8s} "
-          f"{'QP/(cmd+DAQP)':>13s} {'compile s':>9s}")
+          f"{'QP/(cmd+DAQP)':>13s} {'alone: cmd':>10s} {'DAQP':>6s} {'QP mode':>7s} {'QP/(cmd+DAQP)':>13s} "
+          f"{'compile s':>9s} {'QP layer s':>10s}")
     for name in systems:
         r = measure(name, steps, args.acceleration)
         results[name] = r
@@ -310,7 +339,10 @@ def main(argv=None):
               f"{r['command']['median_us']:8.1f} {r['step']['median_us']:8.1f} {r['gflops']:7.2f} "
               f"{anchor['daqp']} {r['ratio_daqp'] or float('nan'):8.2f} {anchor['proxqp']} {anchor['osqp']} "
               f"{r['command_qp']['median_us']:8.1f} {r['qp_over_map_daqp'] or float('nan'):13.2f} "
-              f"{r['compile_s']:9.1f}"
+              + (f"{r['command_alone']['median_us']:10.1f} {r['daqp_alone']['median_us']:6.1f} "
+                 f"{r['command_qp_alone']['median_us']:7.1f} {r['qp_over_map_daqp_alone']:13.2f} " if "daqp" in r
+                 else "")
+              + f"{r['compile_s']:9.1f} {r['qp_layer_s']:10.2f}"
               + (f"  acceleration {r['acceleration']['median_us']:.1f}" if "acceleration" in r else ""), flush=True)
     results["dgemm_gflops_after"] = dgemm_gflops()
     print(f"single-thread dgemm 256: {results['dgemm_gflops_after']:.1f} GFlop/s (after); medians in us")

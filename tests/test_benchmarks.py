@@ -195,10 +195,10 @@ def test_qp_anchor(tmp_path):
     res, out = _run("qp_anchor", tmp_path, timeout=900)
     for name in ("7x35", "circle"):
         entry = res[name]
-        for key in ("command", "step", "daqp", "command_qp"):
+        for key in ("command", "step", "daqp", "command_qp", "command_alone", "command_qp_alone", "daqp_alone"):
             _finite_stats(entry[key])
         assert entry["multiply_adds"] > 0 and entry["gflops"] > 0 and entry["ratio_daqp"] > 0
-        assert entry["qp_over_map_daqp"] > 0
+        assert entry["qp_over_map_daqp"] > 0 and entry["qp_over_map_daqp_alone"] > 0 and entry["qp_layer_s"] >= 0
     assert res["7x35"]["lowrank"] and res["circle"]["form"] == "unrolled"
     assert res["dgemm_gflops_before"] > 0 and "cmd/DAQP" in out and "QP/(cmd+DAQP)" in out
 
