@@ -58,7 +58,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 
 import roscom_opt as ro  # noqa: E402
-from _common import parser, stats, write_json  # noqa: E402
+from _common import RESULTS, parser, stats, write_json  # noqa: E402
 from qp_anchor import DT, V_MAX, build  # noqa: E402
 from roscom_opt.controller import CompiledStep, ControllerSource  # noqa: E402
 
@@ -70,7 +70,7 @@ _SIGNATURE = re.compile(r"/\* (\w+):\([^\n]*\n(?:static )?int casadi_(f\d+)\(")
 
 
 ACCELERATION_LIMIT = 20.0
-OUTPUT = {"velocity": "step_profile", "acceleration": "step_profile_acceleration"}
+OUTPUT = {"velocity": "step_profile.json", "acceleration": "step_profile_acceleration.json"}  # by default, in RESULTS
 
 
 def new_layer(m, level: str):
@@ -254,7 +254,7 @@ def main(argv=None):
             before, now = r["before"]["median_us"], r["command"]["median_us"]
             print(f"{name:8s} {build(name)[0].n_rows:4d} {before:8.1f} {now:8.1f} {now / before:10.2f} "
                   f"{r['max_command_difference']:9.1e}", flush=True)
-        write_json(OUTPUT[args.level], results, args.out, argv)
+        write_json("step_profile", results, args.out or RESULTS / OUTPUT[args.level], argv)
         return None
     print(f"{'system':8s} {'rows':>4s} {'command':>8s} {'step':>7s} {'Python':>7s} "
           + " ".join(f"{p:>10s}" for p in PARTS) + f" {'sum':>7s}   (us a step; parts: CPU time by perf)")
@@ -266,7 +266,7 @@ def main(argv=None):
         results[name] = dict(times, rows=m.n_rows, joints=m.nq, parts=parts, python_us=command - step)
         shown = " ".join(f"{parts[p]:10.1f}" for p in PARTS) + f" {sum(parts.values()):7.1f}" if parts else "(no perf)"
         print(f"{name:8s} {m.n_rows:4d} {command:8.1f} {step:7.1f} {command - step:7.1f} {shown}", flush=True)
-    write_json(OUTPUT[args.level], results, args.out, argv)
+    write_json("step_profile", results, args.out or RESULTS / OUTPUT[args.level], argv)
 
 
 if __name__ == "__main__":

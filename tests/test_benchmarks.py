@@ -203,9 +203,10 @@ def test_qp_anchor(tmp_path):
     assert res["dgemm_gflops_before"] > 0 and "cmd/DAQP" in out and "QP/(cmd+DAQP)" in out
 
 
-def test_step_profile(tmp_path):
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_step_profile(tmp_path, level):
     """The medians of the command and of the step alone; the step's parts by perf where it can profile."""
-    res, out = _run("step_profile", tmp_path, timeout=900)
+    res, out = _run("step_profile", tmp_path, "--level", level, timeout=900)
     entry = res["7x35"]
     for key in ("command", "step"):
         _finite_stats(entry[key])
