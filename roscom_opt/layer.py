@@ -29,7 +29,7 @@ from .discrete import DISCRETISATIONS
 from .feasibility import local_search, phase1
 from .fastcall import BoundFunction
 from .manifold import ConstraintManifold
-from .qp import ProjectionQP
+from .qp import REFERENCE_FEASIBLE, ProjectionQP
 from .tracking import MIN_SAMPLES, REFRESH, TrackingMargin
 from .tangent import null_space_svd, procrustes_align
 
@@ -215,6 +215,7 @@ class SafetyLayer:
             eq = np.array([not r.has_slack for r in m.rows])
             self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
+            self._qp_saved = np.empty_like(self._c.memory) if self._c is not None else None
         self._offsets_version = m.offsets_version
         self._ready = False
 
@@ -453,9 +454,17 @@ class SafetyLayer:
         t.cap[m.slack_rows] = TRACKING_CAP_SHARE * np.maximum(found.room[m.slack_rows], 0.0) if not found.empty else 0.0
         self._cap_pending = False
 
-    def _snapshot(self):
-        """What a failed reset or step restores: the carried state, its flags and the diagnostics."""
-        memory = self._c.memory.copy() if self._c is not None else self._carried.copy()
+    def _snapshot(self, memory: np.ndarray | None = None):
+        """What a failed reset or step restores: the carried state, its flags and the diagnostics.
+
+        The carried state is copied into ``memory`` where one is given (a buffer the caller owns), else into a
+        new array.
+        """
+        carried = self._c.memory if self._c is not None else self._carried
+        if memory is None:
+            memory = carried.copy()
+        else:
+            memory[...] = carried
         count = self._tracking.samples if self._tracking is not None else 0
         capped = self._tracking.capped if self._tracking is not None else False
         return (memory, count, capped, self._ready, self._has_prediction if self._c is None else None,
@@ -643,7 +652,7 @@ class SafetyLayer:
             self._new_offsets()
         ptr = self._pointers
         # QP mode projects after the step: a projection that raises puts the workspace back as it was.
-        snapshot = self._snapshot() if self._qp is not None else None
+        snapshot = self._snapshot(self._qp_saved) if self._qp is not None else None
         code = self._c.step(ptr["alpha"], *self._state_pointers(q, dq, x, dx, p), ptr["command"])
         if code:
             if code < 0:
@@ -663,6 +672,8 @@ class SafetyLayer:
         except BaseException:
             self._restore(snapshot)
             raise
+        if command is u_ref:  # the reference stands: nothing the step predicted moves
+            return command
         # The projection moved the command; the rows the step predicted move with it, to first order.
         moved = self._J_q @ (command - u_ref)
         if self._discrete:
@@ -831,8 +842,13 @@ class SafetyLayer:
             lo = np.maximum(-self.acceleration_limit, (-self.velocity_limit - self._dq) / self.dt)
             hi = np.minimum(self.acceleration_limit, (self.velocity_limit - self._dq) / self.dt)
         eq, ineq = self._eq_rows, self._in_rows
-        result = self._qp.solve(u_ref, A[eq], b[eq], A[ineq], b[ineq], lo, hi)
+        if eq.size:
+            result = self._qp.solve(u_ref, A[eq], b[eq], A[ineq], b[ineq], lo, hi)
+        else:  # all rows inequalities, in order: no row copies
+            result = self._qp.solve(u_ref, A[:0], b[:0], A, b, lo, hi)
         self.diagnostics["qp_status"] = result.status
+        if result.status == REFERENCE_FEASIBLE:
+            return u_ref
         if result.success:
             return result.u.copy()
         self.diagnostics["qp_fallbacks"] += 1

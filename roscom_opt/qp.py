@@ -41,6 +41,9 @@ _QPSOLVERS_PREFIX = "qpsolvers:"
 _max_reduce = np.maximum.reduce  # NaN-propagating, without ndarray.max's Python wrapper
 
 
+REFERENCE_FEASIBLE = "reference feasible"  # the status of a QP whose reference is its own solution
+
+
 @dataclass
 class QPResult:
     u: np.ndarray
@@ -126,7 +129,7 @@ class ProjectionQP:
         if self._residual(u_ref) <= self.tolerance:
             # A feasible reference is its own projection: exact, and no solver call.
             self._x[:] = u_ref
-            return QPResult(self._x, True, "reference feasible", 0.0)
+            return QPResult(self._x, True, REFERENCE_FEASIBLE, 0.0)
         np.negative(u_ref, out=self._q)
         if self._backend == "daqp":
             x, status = self._solve_daqp()
