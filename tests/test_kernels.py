@@ -65,3 +65,23 @@ def test_an_unknown_kernel_is_an_error():
     gen.add(ca.Function("outer", [x], [inner(x)]))
     with pytest.raises(CodegenError, match="rk_unknown_kind_2"):
         kernels.substitute(gen.dump())
+
+
+@needs_cc
+@pytest.mark.parametrize("nz, k", [(71, 7), (61, 13), (60, 50)])
+def test_compiled_polar_kernel_equals_its_definition_and_the_polar_factor(tmp_path, nz, k):
+    """The polar kernel at sizes that take its column-by-column products (k < 8), its 4 x 4 tiles with edges
+    (13 = 3 tiles + 1) and whole tiles: its definition to round-off, and the SVD's polar factor of a basis
+    that has drifted from orthonormal by 1e-3."""
+    kernel = compact._polar(nz, k)
+    assert kernel.name().startswith(kernels.PREFIX)  # the hand-written C, not unrolled SX, at these sizes
+    X_sym = ca.MX.sym("X", nz, k)
+    fn = ca.Function("polar", [X_sym], kernel(X_sym))  # called, as the maps call it
+    compiled = codegen.compile_functions({"polar": fn}, directory=tmp_path)["polar"]
+    rng = np.random.default_rng(k)
+    X = np.linalg.qr(rng.normal(size=(nz, k)))[0] + 1e-3 * rng.normal(size=(nz, k))
+    (N_def, defect_def), (N_c, defect_c) = fn(X), compiled(X)
+    np.testing.assert_allclose(np.array(N_c), np.array(N_def), rtol=1e-12, atol=1e-13)
+    U, _, Vt = np.linalg.svd(X, full_matrices=False)
+    np.testing.assert_allclose(np.array(N_c), U @ Vt, atol=1e-10)
+    assert float(defect_c) < 1e-12 and abs(float(defect_c) - float(defect_def)) < 1e-13

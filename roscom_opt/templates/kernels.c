@@ -13,6 +13,12 @@
 #else
 #define RK_UNROLL
 #endif
+/* A helper called with constant sizes, inlined so that they stay constants in its loops. */
+#if defined(__GNUC__)
+#define RK_INLINE static inline __attribute__((always_inline))
+#else
+#define RK_INLINE static inline
+#endif
 
 /* x, or the zeros that a NULL x stands for (written into the n values of zeros). */
 static const casadi_real* rk_input(const casadi_real* x, casadi_real* zeros, long n) {
@@ -149,83 +155,98 @@ static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_real** res)
  * (X) -> (N, defect): the polar factor of X (nz x k) after RK_IT Newton-Schulz steps run on the
  * k x k Gram matrix (roscom_opt.compact._polar): G = X^T X, M_i = 1.5 I - 0.5 G_i,
  * P_{i+1} = P_i M_i, G_{i+1} = M_i G_i M_i; N = X P; the defect max |N^T N - I|. */
-static void rk_polar_product_RK_SIZES(const casadi_real* a, const casadi_real* b, casadi_real* c) {
-  enum { k = RK_K };
-  int i, j, l;
-  for (j = 0; j < k; ++j) { /* c = a b, column by column */
-    casadi_real* cj = c + j * k;
-    RK_UNROLL
-    for (i = 0; i < k; ++i) cj[i] = 0.0;
-    RK_UNROLL
-    for (l = 0; l < k; ++l) {
-      const casadi_real* al = a + l * k;
-      casadi_real blj = b[j * k + l];
+/* c = a b, a (rows x inner) and b (inner x cols), all column-major, in tiles of 4 x 4 held in
+ * registers. Each entry is summed over the inner index in order from 0, as one column at a time
+ * would sum it, so the tiles change the speed and not the bits; a Gram matrix R^T R comes out
+ * symmetric to the bit, since r_i r_j and r_j r_i are the same product. */
+RK_INLINE void rk_polar_product_RK_SIZES(const casadi_real* a, const casadi_real* b, casadi_real* c, long rows,
+                                         long inner, long cols) {
+  enum { t = 4 };
+  long i, j, l, rt = rows - rows % t, ct = cols - cols % t;
+  int ii, jj;
+  if (rows < 2 * t || cols < 2 * t) { /* too small for tiles: their edges would be most of it */
+    for (j = 0; j < cols; ++j) {
+      casadi_real* cj = c + j * rows;
       RK_UNROLL
-      for (i = 0; i < k; ++i) cj[i] += al[i] * blj;
+      for (i = 0; i < rows; ++i) cj[i] = 0.0;
+      RK_UNROLL
+      for (l = 0; l < inner; ++l) {
+        const casadi_real* al = a + l * rows;
+        casadi_real blj = b[j * inner + l];
+        RK_UNROLL
+        for (i = 0; i < rows; ++i) cj[i] += al[i] * blj;
+      }
+    }
+    return;
+  }
+  for (j = 0; j < ct; j += t) {
+    for (i = 0; i < rt; i += t) {
+      casadi_real acc[t][t];
+      RK_UNROLL
+      for (jj = 0; jj < t; ++jj) {
+        RK_UNROLL
+        for (ii = 0; ii < t; ++ii) acc[jj][ii] = 0.0;
+      }
+      for (l = 0; l < inner; ++l) {
+        const casadi_real* al = a + l * rows + i;
+        RK_UNROLL
+        for (jj = 0; jj < t; ++jj) {
+          casadi_real blj = b[(j + jj) * inner + l];
+          RK_UNROLL
+          for (ii = 0; ii < t; ++ii) acc[jj][ii] += al[ii] * blj;
+        }
+      }
+      RK_UNROLL
+      for (jj = 0; jj < t; ++jj) {
+        RK_UNROLL
+        for (ii = 0; ii < t; ++ii) c[(j + jj) * rows + i + ii] = acc[jj][ii];
+      }
     }
   }
-}
-
-/* g = R^T R for R (nz x k) held row by row: the lower triangle as a sum of outer products of its
- * rows, mirrored (each entry summed in the order of the rows, as the full product sums it). */
-static void rk_polar_gram_RK_SIZES(const casadi_real* rows, casadi_real* g) {
-  enum { nz = RK_NZ, k = RK_K };
-  casadi_real lower[k * (k + 1) / 2];
-  int i, j, a, at;
-  for (i = 0; i < k * (k + 1) / 2; ++i) lower[i] = 0.0;
-  for (a = 0; a < nz; ++a) {
-    const casadi_real* ra = rows + a * k;
-    at = 0;
-    RK_UNROLL
-    for (j = 0; j < k; ++j) {
+  /* the edges: the rows below the last tile in the tiled columns, then the columns after them */
+  for (j = 0; j < cols; ++j)
+    for (i = j < ct ? rt : 0; i < rows; ++i) {
+      casadi_real acc = 0.0;
       RK_UNROLL
-      for (i = j; i < k; ++i) lower[at++] += ra[i] * ra[j];
+      for (l = 0; l < inner; ++l) acc += a[l * rows + i] * b[j * inner + l];
+      c[j * rows + i] = acc;
     }
-  }
-  at = 0;
-  for (j = 0; j < k; ++j)
-    for (i = j; i < k; ++i) g[j * k + i] = g[i * k + j] = lower[at++];
 }
 
 static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { nz = RK_NZ, k = RK_K, iterations = RK_IT };
-  casadi_real z0[nz * k], n0[nz * k], rows[nz * k], g[k * k], p[k * k], mm[k * k], tmp[k * k], defect = 0.0;
+  casadi_real z0[nz * k], n0[nz * k], xt[nz * k], g[k * k], p[k * k], mm[k * k], tmp[k * k], defect = 0.0;
   const casadi_real* x = rk_input(arg[0], z0, nz * k);
   casadi_real* out = res[0] ? res[0] : n0;
   int i, j, a, it;
-  /* G = X^T X as a sum of outer products of X's rows (held row by row, k contiguous) */
+  /* G = X^T X, with X^T (k x nz) held column by column */
   for (a = 0; a < nz; ++a) {
     RK_UNROLL
-    for (j = 0; j < k; ++j) rows[a * k + j] = x[(long)j * nz + a];
+    for (j = 0; j < k; ++j) xt[a * k + j] = x[(long)j * nz + a];
   }
-  rk_polar_gram_RK_SIZES(rows, g);
-  for (i = 0; i < k * k; ++i) p[i] = 0.0;
+  rk_polar_product_RK_SIZES(xt, x, g, k, nz, k);
+  for (i = 0; i < k * k; ++i) p[i] = 0.0; /* P = I where there are no iterations */
   for (i = 0; i < k; ++i) p[i * k + i] = 1.0;
   for (it = 0; it < iterations; ++it) {
     for (i = 0; i < k * k; ++i) mm[i] = -0.5 * g[i];
     for (i = 0; i < k; ++i) mm[i * k + i] += 1.5;
-    rk_polar_product_RK_SIZES(p, mm, tmp); /* tmp = P M */
-    for (i = 0; i < k * k; ++i) p[i] = tmp[i];
-    if (it + 1 == iterations) break;
-    rk_polar_product_RK_SIZES(g, mm, tmp); /* G = M (G M) */
-    rk_polar_product_RK_SIZES(mm, tmp, g);
-  }
-  for (j = 0; j < k; ++j) { /* N = X P, entry by entry, summed over a in order in a register */
-    casadi_real* col = out + (long)j * nz;
-    const casadi_real* pj = p + j * k;
-    for (i = 0; i < nz; ++i) {
-      casadi_real acc = 0.0;
-      RK_UNROLL
-      for (a = 0; a < k; ++a) acc += x[(long)a * nz + i] * pj[a];
-      col[i] = acc;
+    if (it) { /* P = P M; the first P is M itself, as in the definition */
+      rk_polar_product_RK_SIZES(p, mm, tmp, k, k, k);
+      for (i = 0; i < k * k; ++i) p[i] = tmp[i];
+    } else {
+      for (i = 0; i < k * k; ++i) p[i] = mm[i];
     }
+    if (it + 1 == iterations) break;
+    rk_polar_product_RK_SIZES(g, mm, tmp, k, k, k); /* G = M (G M) */
+    rk_polar_product_RK_SIZES(mm, tmp, g, k, k, k);
   }
-  /* the defect from N^T N, accumulated as G was */
+  rk_polar_product_RK_SIZES(x, p, out, nz, k, k); /* N = X P */
+  /* the defect from N^T N, formed as G was */
   for (a = 0; a < nz; ++a) {
     RK_UNROLL
-    for (j = 0; j < k; ++j) rows[a * k + j] = out[(long)j * nz + a];
+    for (j = 0; j < k; ++j) xt[a * k + j] = out[(long)j * nz + a];
   }
-  rk_polar_gram_RK_SIZES(rows, g);
+  rk_polar_product_RK_SIZES(xt, out, g, k, nz, k);
   for (j = 0; j < k; ++j)
     for (i = 0; i < k; ++i) defect = fmax(defect, fabs(g[j * k + i] - (i == j)));
   if (res[1]) res[1][0] = defect;
