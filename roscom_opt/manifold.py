@@ -17,7 +17,7 @@ from collections import OrderedDict
 from dataclasses import astuple, dataclass
 from functools import partial
 from pathlib import Path
-from typing import Mapping
+from collections.abc import Mapping
 
 import casadi as ca
 import numpy as np
@@ -38,7 +38,19 @@ JACOBIAN_UNROLLED_MAX = 10000
 NUMBERS_ONLY = frozenset({"eta", "risk", "noise", "offsets", "offsets_version", "bounds", "_functions"})
 BUILT_MAPS_KEPT = 16  # systems whose maps a process keeps (a few MB each at most)
 LANDED = 1e-12  # a square slack this close to zero has landed (h = 5e-25): it moves freely, it does not land again
-_built_maps: "OrderedDict[str, dict[str, ca.Function]]" = OrderedDict()
+# The Functions, in the order generate_c writes them, and the groups they are built in, each on first use:
+# the rows and Jacobians every caller needs, then each map alone (the discrete acceleration map with its
+# start), since a layer calls one level's and one discretisation's, and each map's Function (its CSE) is
+# most of a build: at 50 joints x 100 rows, 14-28 s of CPU each.
+FUNCTION_NAMES = ("constraint_values", "manifold_constraint", "manifold_jacobian", "velocity_map",
+                  "discrete_velocity_map", "acceleration_map", "discrete_acceleration_map",
+                  "discrete_acceleration_start", "constraint_rows", "viability_rows")
+GROUPS = {"rows": ("constraint_values", "manifold_constraint", "manifold_jacobian", "constraint_rows", "viability_rows"),
+          "velocity_map": ("velocity_map",), "discrete_velocity_map": ("discrete_velocity_map",),
+          "acceleration_map": ("acceleration_map",),
+          "discrete_acceleration_map": ("discrete_acceleration_map", "discrete_acceleration_start")}
+_GROUP_OF = {name: group for group, names in GROUPS.items() for name in names}
+_built_maps: "OrderedDict[str, _Built]" = OrderedDict()
 
 
 def unrolled_size(n_rows: int, nz: int, k: int) -> int:
@@ -206,21 +218,23 @@ class ConstraintManifold:
         return "unrolled" if unrolled_size(self.n_rows, self.nz, self.tangent_dim) <= AUTO_UNROLLED_MAX else "compact"
 
     @property
-    def functions(self) -> dict[str, ca.Function]:
-        """Named Functions the layer evaluates; :meth:`generate_c` writes exactly these.
+    def functions(self) -> "ManifoldFunctions":
+        """Named Functions the layer evaluates, a read-only mapping; :meth:`generate_c` writes all of them.
 
-        Built once per process for each :meth:`build_key`: a second manifold of the same system (an
-        evaluation env, another eta or noise estimate) shares the first one's Functions.
+        Each group of ``GROUPS`` is built when one of its Functions is first read, so that a layer builds
+        its own level's map only. Built once per process for each :meth:`build_key`: a second manifold of
+        the same system (an evaluation env, another eta or noise estimate) shares the first one's
+        Functions, the groups either builds later included.
         """
         if self._functions is None:
             key = self.build_key()
             built = _built_maps.get(key)
             if built is None:
-                built = _built_maps[key] = self._build()
+                built = _built_maps[key] = _Built()
                 if len(_built_maps) > BUILT_MAPS_KEPT:
                     _built_maps.popitem(last=False)
             _built_maps.move_to_end(key)
-            self._functions = dict(built)
+            self._functions = ManifoldFunctions(self, built)
         return self._functions
 
     def build_key(self) -> str:
@@ -240,7 +254,12 @@ class ConstraintManifold:
                       LANDED))
         return hashlib.sha256(repr(parts).encode()).hexdigest()
 
-    def _build(self) -> dict[str, ca.Function]:
+    def _build(self) -> "ManifoldFunctions":
+        """This manifold's Functions from a build of its own, shared with no other manifold."""
+        return ManifoldFunctions(self, _Built())
+
+    def _build_rows(self) -> tuple[dict[str, ca.Function], "_UserRows", type]:
+        """The rows group's Functions, and the user's rows and the symbol type the maps are built on."""
         cs = self.constraint_set
         q, x, p = cs.q, cs.x, cs.p
         nq = self.nq
@@ -287,12 +306,11 @@ class ConstraintManifold:
             "manifold_constraint": _function("manifold_constraint", base_in, [c], base_names, ["c"]),
             "manifold_jacobian": _function("manifold_jacobian", base_in, [J_z, J_x], base_names, ["J_z", "J_x"]),
         }
-        fns.update(self._maps(user, T))
         fns["constraint_rows"] = _function("constraint_rows", [q, x, p, r], [g_rows], ["q", "x", "p", "r"], ["rows"])
         fns["viability_rows"] = _function(
             "viability_rows", [q, x, p, r, dq, dx, K_c], [viability_free],
             ["q", "x", "p", "r", "dq", "dx", "K_c"], ["rows"])
-        return fns
+        return fns, user, T
 
     def _h_rows(self, slack):
         """``h(s)`` on the slack rows, zero on the others."""
@@ -301,8 +319,10 @@ class ConstraintManifold:
             values[self.slack_rows.tolist()] = self.slack.h(slack)
         return values
 
-    def _maps(self, user: "_UserRows", T) -> dict[str, ca.Function]:
-        """The five maps, in symbols of type ``T``: SX unrolls their linear algebra, MX keeps it as loops."""
+    def _maps(self, user: "_UserRows", T, group: str) -> dict[str, ca.Function]:
+        """The map(s) of one group of ``GROUPS``, in symbols of type ``T``: SX unrolls their linear algebra,
+        MX keeps it as loops. Each group traces only its own graph: the Function constructor (its CSE) is
+        most of a build, and a layer calls the maps of one level and discretisation only."""
         if T is ca.SX:
             Pinv, basis, box = DampedPseudoInverse, aligned_basis_sym, box_share_sym
         else:
@@ -347,7 +367,8 @@ class ConstraintManifold:
         # Velocity level: [dq; ds] = N alpha - J^+ (K_c c + J_x dx). The discrete map's box is that of the
         # applied velocity, [v_lo, v_hi]: +-v_max, or what a declared lag can reach (roscom_opt.actuator).
         v_lo, v_hi = T.sym("v_lo", nq), T.sym("v_hi", nq)
-        for discrete in (False, True):
+        if group in ("velocity_map", "discrete_velocity_map"):
+            discrete = group == "discrete_velocity_map"
             slack = synchronised_slack(s, g_rows[slack_rows], self.slack) if discrete else s
             c_now = g_rows + h_rows(slack)
             J_q, Jx, pinv, N, defect = tangent_at(slack)
@@ -361,7 +382,7 @@ class ConstraintManifold:
                 u = _clipped(correction + beta * tangent, nq, -v_max, v_max)
                 fns["velocity_map"] = _function("velocity_map", base_in + [dx, N_prev, alpha, K_c, v_max],
                                                 [u] + diag, names_in, ["u"] + diag_names)
-                continue
+                return fns
 
             def predicted(u, slack=slack):
                 return user.e(q + dt * u[:nq], x + dt * dx, p, r), slack + dt * u[nq:]
@@ -389,6 +410,7 @@ class ConstraintManifold:
                               state_innovation(J_q)],
                 names_in[:-1] + ["v_lo", "v_hi", "dt", "predicted_prev", "q_predicted_prev"],
                 ["u"] + diag_names + discrete_names)
+            return fns
 
         # Acceleration level (the reference ATACOM): the slack sits on the viability
         # constraint psi = J_q dq + J_x dx + K_c * e + h(s), so that psi = 0 makes
@@ -406,8 +428,11 @@ class ConstraintManifold:
         diag = [N, psi, g_rows, J_q, Jx @ dx, pinv.smallest_pivot, defect]
         acc_in = base_in + [dq, dx, N_prev, alpha, K_c, K_v, v_max, a_max, dt]
         acc_names = base_names + ["dq", "dx", "N_prev", "alpha", "K_c", "K_v", "v_max", "a_max", "dt"]
-        fns["acceleration_map"] = _function("acceleration_map", acc_in, [_clipped(correction + beta * tangent, nq, lo, hi)]
-                                            + diag, acc_names, ["u"] + diag_names)
+        if group == "acceleration_map":
+            fns["acceleration_map"] = _function("acceleration_map", acc_in,
+                                                [_clipped(correction + beta * tangent, nq, lo, hi)] + diag, acc_names,
+                                                ["u"] + diag_names)
+            return fns
         psi_prev = T.sym("psi_prev", n_rows)
 
         def landing(ds):
@@ -558,6 +583,53 @@ def _function(name, inputs, outputs, names_in, names_out) -> ca.Function:
     several predicted states, and the Euler and discrete maps share their prefix.
     """
     return ca.Function(name, inputs, [ca.densify(o) for o in outputs], names_in, names_out, {"cse": True})
+
+
+class ManifoldFunctions(Mapping):
+    """A manifold's Functions by name (``FUNCTION_NAMES``): listing them builds nothing, reading one
+    builds its group (``GROUPS``) if no manifold of the same build has yet."""
+
+    def __init__(self, manifold: ConstraintManifold, built: "_Built"):
+        self._manifold, self._built = manifold, built
+
+    def __getitem__(self, name: str) -> ca.Function:
+        if name not in _GROUP_OF:
+            raise KeyError(f"no manifold Function named {name!r}; have {list(FUNCTION_NAMES)}")
+        return self._built.function(self._manifold, name)
+
+    def __iter__(self):
+        return iter(FUNCTION_NAMES)
+
+    def __len__(self) -> int:
+        return len(FUNCTION_NAMES)
+
+    @property
+    def built_groups(self) -> frozenset[str]:
+        """The groups of ``GROUPS`` built so far (by any manifold sharing this build)."""
+        return frozenset(self._built.groups)
+
+
+class _Built:
+    """One build's Functions, grown group by group; the maps are built on the rows group's user rows, so
+    that the maps and the rows' Functions call the same Functions (generated once in one C file)."""
+
+    def __init__(self):
+        self.functions: dict[str, ca.Function] = {}
+        self.groups: set[str] = set()
+        self._rows: tuple[_UserRows, type] | None = None
+
+    def function(self, manifold: ConstraintManifold, name: str) -> ca.Function:
+        if name not in self.functions:
+            if self._rows is None:
+                rows, user, T = manifold._build_rows()
+                self.functions.update(rows)
+                self.groups.add("rows")
+                self._rows = user, T
+            group = _GROUP_OF[name]
+            if group not in self.groups:
+                self.functions.update(manifold._maps(*self._rows, group))
+                self.groups.add(group)
+        return self.functions[name]
 
 
 @dataclass(frozen=True)
