@@ -31,6 +31,13 @@ joints; and ``--extra`` systems: 50 joints x 10 rows (a target of issue 12), BEN
   its map timed interleaved with this one's: ``ratio`` is its median over this form's. This is
   the measurement that sets ``manifold.AUTO_UNROLLED_MAX``.
 
+``--build-only`` measures set-up alone instead: for each ``--extra`` system and ``--levels`` level, a
+fresh process (no built Functions) with a fresh ``ROSCOM_CACHE_DIR`` (no compiled library) builds the
+default compiled ``SafetyLayer`` (discrete map): its wall seconds, that process's CPU seconds (CasADi,
+code generation) and the compiler's (``RUSAGE_CHILDREN``); the system's manifold is made beforehand.
+It measures whichever package the interpreter imports (``PYTHONPATH`` another checkout to compare);
+results/benchmarks/scaling_build.json.
+
 Cost model of one velocity-map evaluation, ``m`` rows (all slack rows here), ``n`` joints,
 ``k = n`` tangent directions, ``nz = n + m``: ``J J^T`` O(m^2 n); two Cholesky factorisations of
 it O(m^3) (the undamped one only for its smallest pivot); solves for the correction and for
@@ -39,10 +46,13 @@ unrolled form is that many instructions of straight-line code; the compact form 
 
     python benchmarks/scaling.py [--quick] [--form auto|unrolled|compact] [--compare-max 40000] [--extra 50x10]
                                  [--out ...]
+    python benchmarks/scaling.py --build-only [--extra 7x35,50x100] [--levels velocity,acceleration]
 """
 from __future__ import annotations
 
+import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -263,6 +273,36 @@ def plot(results, path: Path):
     plt.close(fig)
 
 
+def layer_build(name: str, level: str) -> dict:
+    """Seconds this process takes to build ``name``'s compiled layer at ``level`` (``--build-only``)."""
+    m, _ = system(name)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0, c0 = time.perf_counter(), time.process_time()
+    layer = ro.SafetyLayer(m, DT, level=level)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    compiler = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return {"system": name, "level": level, "compiled": layer.compiled, "build_s": wall, "python_cpu_s": cpu,
+            "compiler_cpu_s": compiler, "cpu_s": cpu + compiler}
+
+
+def cold_builds(systems: list[str], levels: list[str]) -> list[dict]:
+    """:func:`layer_build` of each system and level, each in a fresh process and a fresh library cache."""
+    found = []
+    for name in systems:
+        for level in levels:
+            with tempfile.TemporaryDirectory() as cache:
+                code = (f"import json, sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); "
+                        f"from scaling import layer_build; print(json.dumps(layer_build({name!r}, {level!r})))")
+                done = subprocess.run([sys.executable, "-c", code], env={**os.environ, "ROSCOM_CACHE_DIR": cache},
+                                      capture_output=True, text=True, check=True)
+            e = json.loads(done.stdout.splitlines()[-1])
+            print(f"{name:>8} {level:>12} {e['build_s']:8.1f} {e['python_cpu_s']:8.1f} {e['compiler_cpu_s']:8.1f} "
+                  f"{e['cpu_s']:8.1f} {e['compiled']!s:>8}", flush=True)
+            found.append(e)
+    return found
+
+
 def main(argv=None):
     ap = parser(__doc__, 2000)
     ap.add_argument("--budget", type=float, default=1.5, help="seconds of timing per size and path")
@@ -274,7 +314,16 @@ def main(argv=None):
     ap.add_argument("--rows", default=",".join(map(str, ROWS)))
     ap.add_argument("--extra", default=EXTRA, help="further sizes JOINTSxROWS (issue 12's targets)")
     ap.add_argument("--plot", type=Path, default=None, help="PNG (default results/benchmarks/scaling.png)")
+    ap.add_argument("--build-only", action="store_true",
+                    help="only the cold set-up of a compiled layer of each --extra system (default 7x35,50x100)")
+    ap.add_argument("--levels", default="velocity,acceleration", help="the layers' levels (--build-only)")
     args = ap.parse_args(argv)
+    if args.build_only:
+        systems = ["circle"] if args.quick else (args.extra if args.extra != EXTRA else "7x35,50x100").split(",")
+        print(f"{'system':>8} {'level':>12} {'wall s':>8} {'py cpu s':>8} {'cc cpu s':>8} {'cpu s':>8} {'compiled':>8}")
+        results = {"package": ro.__file__, "builds": cold_builds(systems, args.levels.split(","))}
+        write_json("scaling", results, args.out or RESULTS / "scaling_build.json", argv)
+        return results
     if args.quick:
         args.joints, args.rows, args.budget, args.steps, args.map_calls = "2,3", "1,2", 0.2, 200, 200
         args.extra = ""

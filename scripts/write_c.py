@@ -1,7 +1,7 @@
 """Write the generated C of a few systems, to compare two versions of the package byte for byte.
 
-For each system (``benchmarks/qp_anchor.build``: ``circle``, ``arm7``, ``7x35``, ...) and the one
-``--level``: the compiled step's sources that ``SafetyLayer`` compiles (``ControllerSource.write_step``)
+For each system (the manifold ``benchmarks/qp_anchor.build`` makes: ``circle``, ``arm7``, ``7x35``, ...)
+and the one ``--level``: the compiled step's sources that ``SafetyLayer`` compiles (``ControllerSource.write_step``)
 for the discrete and the Euler discretisation, in that order, then ``manifold.generate_c`` (every
 Function), each into its own folder under ``OUT/SYSTEM/``. One level a process, so that a package
 that builds its Functions on first use writes each step's C before it has built the other level's maps.
@@ -34,7 +34,7 @@ def main() -> None:
     parser.add_argument("--systems", default="circle,arm7,7x35")
     args = parser.parse_args()
     for system in args.systems.split(","):
-        m = build(system)
+        m, _ = build(system)  # the manifold and its home pose
         for discretisation in ("discrete", "euler"):
             folder = args.out / system / f"{args.level}-{discretisation}"
             ControllerSource(m, args.level, discretisation, "step").write_step(folder, "scripts/write_c.py")

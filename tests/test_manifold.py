@@ -311,3 +311,45 @@ def test_an_attribute_the_key_does_not_know_is_refused():
     m.kernel_options = {"threads": 2}  # a new build input must be keyed, not ignored
     with pytest.raises(TypeError, match="kernel_options"):
         m.build_key()
+
+
+# ----- the Functions built on first use -----------------------------------------------------------
+
+_MAPS = {"velocity": "discrete_velocity_map", "acceleration": "discrete_acceleration_map"}
+
+
+def _values(fn, m, q):
+    """``fn``'s outputs at ``q`` (its slack, a unit basis, modest gains and limits), as numbers."""
+    named = {"q": q, "s": m.slack_for(q), "r": m.offsets, "N_prev": np.eye(m.nz, m.tangent_dim), "K_c": 10.0,
+             "K_v": 20.0, "dt": 0.01, "alpha": np.full(m.tangent_dim, 0.3), "dq": np.full(m.nq, 0.1),
+             "v_max": np.full(m.nq, 2.0), "v_lo": np.full(m.nq, -2.0), "v_hi": np.full(m.nq, 2.0),
+             "a_max": np.full(m.nq, 10.0), "predicted_prev": m.offsets, "q_predicted_prev": q}
+    out = fn(**{name: named.get(name, np.zeros(fn.nnz_in(name))) for name in fn.name_in()})
+    return {name: np.array(value) for name, value in out.items()}
+
+
+@pytest.mark.parametrize("level, other", [("velocity", "acceleration"), ("acceleration", "velocity")])
+def test_a_layer_builds_its_own_levels_map_only_and_the_other_on_first_use(level, other, monkeypatch):
+    from collections import OrderedDict
+
+    from roscom_opt import manifold
+    monkeypatch.setattr(manifold, "_built_maps", OrderedDict())  # this test's builds start here
+    m = _floor_set().tighten(0.99, "cvar")
+    ro.SafetyLayer(m, 0.01, level=level)
+    assert m.functions.built_groups == {"rows", _MAPS[level]}
+    assert len(list(m.functions)) == len(manifold.FUNCTION_NAMES)  # listing the names builds nothing
+    assert m.functions.built_groups == {"rows", _MAPS[level]}
+    later = m.functions[_MAPS[other]]
+    assert m.functions.built_groups == {"rows", _MAPS[level], _MAPS[other]}
+    # A second manifold of the same system shares the group built later; it computes what a fresh build does.
+    twin = _floor_set().tighten(0.9, "var")
+    assert twin.functions[_MAPS[other]] is later
+    fresh = _floor_set().tighten(0.99, "cvar")
+    fresh._functions = fresh._build()
+    q = np.array([0.6, 0.8])
+    expected = _values(fresh.functions[_MAPS[other]], fresh, q)
+    for name, value in _values(later, m, q).items():
+        np.testing.assert_array_equal(value, expected[name], err_msg=name)
+    assert fresh.functions.built_groups == {"rows", _MAPS[other]}
+    with pytest.raises(KeyError, match="no manifold Function named 'velocity'"):
+        m.functions["velocity"]
