@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import hashlib
 from collections import OrderedDict
+from collections.abc import Mapping
 from dataclasses import astuple, dataclass
 from functools import partial
 from pathlib import Path
-from collections.abc import Mapping
 
 import casadi as ca
 import numpy as np

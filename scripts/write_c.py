@@ -1,10 +1,11 @@
 """Write the generated C of a few systems, to compare two versions of the package byte for byte.
 
 For each system (the manifold ``benchmarks/qp_anchor.build`` makes: ``circle``, ``arm7``, ``7x35``, ...)
-and the one ``--level``: the compiled step's sources that ``SafetyLayer`` compiles (``ControllerSource.write_step``)
-for the discrete and the Euler discretisation, in that order, then ``manifold.generate_c`` (every
-Function), each into its own folder under ``OUT/SYSTEM/``. One level a process, so that a package
-that builds its Functions on first use writes each step's C before it has built the other level's maps.
+and the one ``--level``: the compiled step's sources that ``SafetyLayer`` compiles
+(``ControllerSource.write_step``) for the discrete and the Euler discretisation, in that order, then
+``manifold.generate_c`` (every Function, into ``all-after-LEVEL``), each into its own folder under
+``OUT/SYSTEM/``. One level a process, so that a package that builds its Functions on first use writes
+each step's C before it has built the other level's maps.
 
     python scripts/write_c.py OUT --level velocity [--systems circle,arm7,7x35]
 
@@ -39,7 +40,7 @@ def main() -> None:
             folder = args.out / system / f"{args.level}-{discretisation}"
             ControllerSource(m, args.level, discretisation, "step").write_step(folder, "scripts/write_c.py")
             print(f"{system}: wrote {folder}", flush=True)
-        m.generate_c(args.out / system / "all", name="manifold")
+        m.generate_c(args.out / system / f"all-after-{args.level}", name="manifold")
 
 
 if __name__ == "__main__":

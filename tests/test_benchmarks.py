@@ -191,6 +191,13 @@ def test_scaling(tmp_path):
 
 
 @pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
+def test_scaling_build_only(tmp_path):
+    res, _ = _run("scaling", tmp_path, "--build-only")
+    assert [(e["system"], e["level"]) for e in res["builds"]] == [("circle", "velocity"), ("circle", "acceleration")]
+    assert all(e["compiled"] and e["build_s"] > 0 and e["compiler_cpu_s"] > 0 for e in res["builds"])
+
+
+@pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
 def test_qp_anchor(tmp_path):
     res, out = _run("qp_anchor", tmp_path, timeout=900)
     for name in ("7x35", "circle"):
