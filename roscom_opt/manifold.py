@@ -40,8 +40,8 @@ BUILT_MAPS_KEPT = 16  # systems whose maps a process keeps (a few MB each at mos
 LANDED = 1e-12  # a square slack this close to zero has landed (h = 5e-25): it moves freely, it does not land again
 # The Functions, in the order generate_c writes them, and the groups they are built in, each on first use:
 # the rows and Jacobians every caller needs, then each map alone (the discrete acceleration map with its
-# start), since a layer calls one level's and one discretisation's, and each map's Function (its CSE) is
-# most of a build: at 50 joints x 100 rows, 14-28 s of CPU each.
+# start, which the cascade calls together), since a layer calls one level's and one discretisation's map
+# and each map's Function constructor (its CSE) is most of a build (BENCHMARKS.md section 6).
 FUNCTION_NAMES = ("constraint_values", "manifold_constraint", "manifold_jacobian", "velocity_map",
                   "discrete_velocity_map", "acceleration_map", "discrete_acceleration_map",
                   "discrete_acceleration_start", "constraint_rows", "viability_rows")
