@@ -58,6 +58,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -278,12 +279,14 @@ def layer_build(name: str, level: str) -> dict:
     m, _ = system(name)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0, c0 = time.perf_counter(), time.process_time()
-    layer = ro.SafetyLayer(m, DT, level=level)
+    with warnings.catch_warnings(record=True) as caught:  # why a layer runs interpreted, where it does
+        warnings.simplefilter("always")
+        layer = ro.SafetyLayer(m, DT, level=level)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     compiler = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
     return {"system": name, "level": level, "compiled": layer.compiled, "build_s": wall, "python_cpu_s": cpu,
-            "compiler_cpu_s": compiler, "cpu_s": cpu + compiler}
+            "compiler_cpu_s": compiler, "cpu_s": cpu + compiler, "warnings": [str(w.message)[:2000] for w in caught]}
 
 
 def cold_builds(systems: list[str], levels: list[str]) -> list[dict]:
@@ -299,6 +302,8 @@ def cold_builds(systems: list[str], levels: list[str]) -> list[dict]:
             e = json.loads(done.stdout.splitlines()[-1])
             print(f"{name:>8} {level:>12} {e['build_s']:8.1f} {e['python_cpu_s']:8.1f} {e['compiler_cpu_s']:8.1f} "
                   f"{e['cpu_s']:8.1f} {e['compiled']!s:>8}", flush=True)
+            for message in e.get("warnings", []):
+                print(f"    warned: {message[:300]}")
             found.append(e)
     return found
 
