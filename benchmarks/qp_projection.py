@@ -61,7 +61,7 @@ def record(m, q0, p, steps, seed=1):
     layer.reset(q, None, None, p)
     for _ in range(steps):
         q += layer.dt * layer.command(rng.uniform(-1, 1, layer.action_dim), q, None, None, None, p)
-    return problems, layer._eq_rows.size, layer._in_rows.size
+    return problems, layer._qp.n_eq, layer._qp.n_in
 
 
 def as_inequalities(u_ref, A_eq, b_eq, A_in, b_in, lo, hi):

@@ -61,6 +61,7 @@ import roscom_opt as ro  # noqa: E402
 from _common import RESULTS, parser, stats, write_json  # noqa: E402
 from qp_anchor import DT, V_MAX, build  # noqa: E402
 from roscom_opt.controller import CompiledStep, ControllerSource  # noqa: E402
+from roscom_opt.plant_task import integrate  # noqa: E402
 
 SYSTEMS = "kuka64,kuka100,7x35"
 PARTS = ("factor", "solves", "projection", "polar", "rows e", "Jacobian", "map glue", "other Functions",
@@ -88,20 +89,16 @@ def layer_for(name: str, level: str):
 
 
 class Plant:
-    """The exact plant the layer models: ``q += dt u`` (velocity level), the ZOH double integrator (acceleration)."""
+    """The exact plant the layer models (``plant_task.integrate``), and the state a command of its level takes."""
 
     def __init__(self, q0, level: str):
-        self.q, self.dq, self._acceleration = q0.copy(), np.zeros_like(q0), level == "acceleration"
+        self.q, self.dq, self._level = q0.copy(), np.zeros_like(q0), level
 
     def state(self) -> tuple:
-        return (self.q, self.dq) if self._acceleration else (self.q,)
+        return (self.q, self.dq) if self._level == "acceleration" else (self.q,)
 
     def apply(self, u) -> None:
-        if self._acceleration:
-            self.q = self.q + DT * self.dq + 0.5 * DT ** 2 * u
-            self.dq = self.dq + DT * u
-        else:
-            self.q = self.q + DT * u
+        self.q, self.dq = integrate(self._level, self.q, self.dq, u, DT)
 
 
 def run_steps(layer, q0, steps: int, level: str, seed: int = 0, alone: bool = True) -> dict:

@@ -215,6 +215,8 @@ class SafetyLayer:
             eq = np.array([not r.has_slack for r in m.rows])
             self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
+            if not self._eq_rows.size:  # all rows inequalities, in order: a slice takes them without a copy
+                self._in_rows = slice(None)
             self._qp_saved = np.empty_like(self._c.memory) if self._c is not None else None
         self._offsets_version = m.offsets_version
         self._ready = False
@@ -842,10 +844,7 @@ class SafetyLayer:
             lo = np.maximum(-self.acceleration_limit, (-self.velocity_limit - self._dq) / self.dt)
             hi = np.minimum(self.acceleration_limit, (self.velocity_limit - self._dq) / self.dt)
         eq, ineq = self._eq_rows, self._in_rows
-        if eq.size:
-            result = self._qp.solve(u_ref, A[eq], b[eq], A[ineq], b[ineq], lo, hi)
-        else:  # all rows inequalities, in order: no row copies
-            result = self._qp.solve(u_ref, A[:0], b[:0], A, b, lo, hi)
+        result = self._qp.solve(u_ref, A[eq], b[eq], A[ineq], b[ineq], lo, hi)
         self.diagnostics["qp_status"] = result.status
         if result.status == REFERENCE_FEASIBLE:
             return u_ref

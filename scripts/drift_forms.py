@@ -4,7 +4,8 @@ at the home pose with a random velocity (docs/architecture.md item 15).
 
     python scripts/drift_forms.py [--systems kuka64,kuka100,7x35,arm7]
 
-The systems are benchmarks/qp_anchor.py's. psi is rebuilt here as ConstraintManifold._build_rows builds it.
+The systems are benchmarks/qp_anchor.py's. psi's slack-free part is the manifold's own ``viability_rows``
+Function; the slack's part h(s) depends on neither q nor x, so it adds nothing to the drift.
 """
 from __future__ import annotations
 
@@ -29,19 +30,14 @@ def main() -> None:
         m, q0 = build(name)
         cs = m.constraint_set
         q, x, p = cs.q, cs.x, cs.p
-        s, r = ca.SX.sym("s", m.n_slack), ca.SX.sym("r", m.n_rows)
-        exprs = ca.vertcat(*[c.expr for c in cs])
-        index = {n: i for i, n in enumerate(cs.names)}
-        g = ca.vertcat(*[row.sign * exprs[index[row.constraint]] for row in m.rows]) - r
-        c = g + m._h_rows(s)
-        J_z, J_x = ca.jacobian(c, ca.vertcat(q, s)), ca.jacobian(c, x)
+        r = ca.SX.sym("r", m.n_rows)
         dq, dx, K_c = ca.SX.sym("dq", m.nq), ca.SX.sym("dx", m.nx), ca.SX.sym("K_c")
-        psi = J_z[:, :m.nq] @ dq + J_x @ dx + K_c * g + m._h_rows(s)
+        psi = m.functions["viability_rows"](q, x, p, r, dq, dx, K_c)
         v, dv = ca.vertcat(q, x), ca.vertcat(dq, dx)
-        inputs = [q, s, x, p, r, dq, dx, K_c]
+        inputs = [q, x, p, r, dq, dx, K_c]
         jacobian = ca.Function("jacobian_form", inputs, [ca.jacobian(psi, v) @ dv])
         forward = ca.Function("jtimes_form", inputs, [ca.jtimes(psi, v, dv)])
-        point = [q0, np.zeros(m.n_slack), np.zeros(m.nx), np.zeros(m.np), np.zeros(m.n_rows),
+        point = [q0, np.zeros(m.nx), np.zeros(m.np), np.zeros(m.n_rows),
                  np.random.default_rng(0).normal(size=m.nq), np.zeros(m.nx), 2.0]
         a, b = (np.array(f(*point)).ravel() for f in (jacobian, forward))
         print(f"| {name} | {m.n_rows} | {jacobian.n_instructions()} | {forward.n_instructions()} | "

@@ -28,7 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from conftest import ARM_P0, ARM_Q0, arm_rollout as rollout, arm_set  # noqa: E402
+from conftest import ARM_P0, ARM_Q0, CONFLICT_DX, arm_rollout as rollout, arm_set, conflict_obstacle  # noqa: E402
 
 SHIFT = 1e-13 * np.array([1.0, -1.0, 0.5])
 MARKS = (10, 100, 500, 1000, 2000, 5000, 10000)
@@ -41,7 +41,7 @@ def conflict_rollout(m, steps: int, shift: float, dt: float = 0.01) -> np.ndarra
 
     layer = ro.SafetyLayer(m, dt, level="acceleration", velocity_limit=1.0, acceleration_limit=10.0, compiled=True)
     q, dq = ARM_Q0 + shift, np.zeros(m.nq)
-    x, dx = 0.5 * np.array([np.cos(q[0]), np.sin(q[0])]) + np.array([0.3, 0.0]), np.array([-1.0, 0.0])
+    x, dx = conflict_obstacle(q), CONFLICT_DX
     layer.reset(q, dq, x, ARM_P0, dx)
     rng = np.random.default_rng(2)
     us, restarts = np.empty((steps, m.nq)), []

@@ -60,6 +60,13 @@ ARM_Q0 = np.array([1.82504812, -1.69617512, -0.64820888])  # tip at (0.80, 0.30)
 ARM_X0 = np.array([-0.4, 0.6])
 ARM_P0 = np.array([1.2])
 ARM_DX = np.array([0.1, -0.05])  # the obstacle's velocity in the rollouts
+CONFLICT_DX = np.array([-1.0, 0.0])  # driven at the elbow faster than the arm's box lets it give way
+
+
+def conflict_obstacle(q):
+    """The obstacle's start in the conflict scene (tests/test_layer.py, scripts/rollout_sensitivity.py): just
+    beyond the elbow of the arm at ``q``, to be driven at it with ``CONFLICT_DX``."""
+    return 0.5 * np.array([np.cos(q[0]), np.sin(q[0])]) + np.array([0.3, 0.0])
 
 
 def arm_actions(kind, k, n, rng):

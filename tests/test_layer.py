@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import roscom_opt as ro
-from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, circle_set
+from conftest import ARM_P0, ARM_Q0, ARM_X0, CONFLICT_DX, arm_set, circle_set, conflict_obstacle
 from roscom_opt.errors import (ActionError, InvalidParameterError, QPSolverError, StartOutsideError,
                                StartOutsideWarning, StateError)
 from roscom_opt.tangent import null_space_svd
@@ -241,7 +241,7 @@ def test_qp_mode_runs_the_compiled_step_and_equals_the_interpreted_path(level, m
     q, dq = ARM_Q0.copy(), np.zeros(3)
     x, dx = ARM_X0.copy(), None
     if level == "acceleration":
-        x, dx = 0.5 * np.array([np.cos(q[0]), np.sin(q[0])]) + np.array([0.3, 0.0]), np.array([-1.0, 0.0])
+        x, dx = conflict_obstacle(q), CONFLICT_DX
     for layer in (compiled, interpreted):
         layer.reset(q, dq, x, ARM_P0, dx)
     rng = np.random.default_rng(2)

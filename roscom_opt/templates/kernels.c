@@ -213,18 +213,24 @@ RK_INLINE void rk_polar_product_RK_SIZES(const casadi_real* a, const casadi_real
     }
 }
 
+/* g = Y^T Y for Y (nz x k), through Y^T held column by column in xt (nz k values of scratch). */
+RK_INLINE void rk_polar_gram_RK_SIZES(const casadi_real* y, casadi_real* xt, casadi_real* g) {
+  enum { nz = RK_NZ, k = RK_K };
+  int j, a;
+  for (a = 0; a < nz; ++a) {
+    RK_UNROLL
+    for (j = 0; j < k; ++j) xt[a * k + j] = y[(long)j * nz + a];
+  }
+  rk_polar_product_RK_SIZES(xt, y, g, k, nz, k);
+}
+
 static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { nz = RK_NZ, k = RK_K, iterations = RK_IT };
   casadi_real z0[nz * k], n0[nz * k], xt[nz * k], g[k * k], p[k * k], mm[k * k], tmp[k * k], defect = 0.0;
   const casadi_real* x = rk_input(arg[0], z0, nz * k);
   casadi_real* out = res[0] ? res[0] : n0;
-  int i, j, a, it;
-  /* G = X^T X, with X^T (k x nz) held column by column */
-  for (a = 0; a < nz; ++a) {
-    RK_UNROLL
-    for (j = 0; j < k; ++j) xt[a * k + j] = x[(long)j * nz + a];
-  }
-  rk_polar_product_RK_SIZES(xt, x, g, k, nz, k);
+  int i, j, it;
+  rk_polar_gram_RK_SIZES(x, xt, g); /* G = X^T X */
   for (i = 0; i < k * k; ++i) p[i] = 0.0; /* P = I where there are no iterations */
   for (i = 0; i < k; ++i) p[i * k + i] = 1.0;
   for (it = 0; it < iterations; ++it) {
@@ -241,12 +247,7 @@ static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
     rk_polar_product_RK_SIZES(mm, tmp, g, k, k, k);
   }
   rk_polar_product_RK_SIZES(x, p, out, nz, k, k); /* N = X P */
-  /* the defect from N^T N, formed as G was */
-  for (a = 0; a < nz; ++a) {
-    RK_UNROLL
-    for (j = 0; j < k; ++j) xt[a * k + j] = out[(long)j * nz + a];
-  }
-  rk_polar_product_RK_SIZES(xt, out, g, k, nz, k);
+  rk_polar_gram_RK_SIZES(out, xt, g); /* the defect from N^T N, formed as G was */
   for (j = 0; j < k; ++j)
     for (i = 0; i < k; ++i) defect = fmax(defect, fabs(g[j * k + i] - (i == j)));
   if (res[1]) res[1][0] = defect;
