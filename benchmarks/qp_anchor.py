@@ -152,6 +152,8 @@ def multiply_adds(m) -> int:
     else:
         factor, column = rows * rows * nz // 2 + rows ** 3 // 6, rows * rows + rows * nz
     polar = 3 * nz * k * k + (3 * POLAR_ITERATIONS - 2) * k ** 3
+    if m.resolved_map_form == "compact" and hasattr(compact, "polar_multiply_adds"):
+        polar = compact.polar_multiply_adds(rows, nz, k, lowrank(m))
     return 2 * factor + (1 + CHORD_ITERATIONS + k) * column + polar
 
 

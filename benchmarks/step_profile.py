@@ -148,8 +148,8 @@ def part_of(dso: str, symbol: str, names: dict[str, str]) -> str | None:
         return "solves"
     if symbol.startswith(("rk_lowrank_project", "project")):
         return "projection"
-    if symbol.startswith(("rk_polar", "polar")):
-        return "polar"
+    if symbol.startswith(("rk_polar", "polar", "rk_rowspace_polar")):
+        return "polar"  # the row-space kernel holds its projection too
     prefix = CompiledStep.NAME + "_"
     if symbol.startswith(prefix + "_f"):
         name = names.get(symbol[len(prefix) + 1:], "")

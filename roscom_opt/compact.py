@@ -15,7 +15,8 @@ however often a map calls it, in one of two shapes by size:
 
 The rules are the unrolled ones (``tangent.py``): the pivot floor, the smallest-pivot damping of
 :class:`~roscom_opt.tangent.DampedPseudoInverse`, four Newton-Schulz iterations, the box share.
-Only the order of the round-off differs.
+Only the order of the round-off differs, and where few rows meet a large basis (``rowspace``) the
+iterations run on ``m x m`` matrices: the same iterates for an orthonormal previous basis.
 """
 from __future__ import annotations
 
@@ -446,8 +447,69 @@ def _polar(nz: int, k: int) -> ca.Function:
     return kernels.function("polar", (nz, k, POLAR_ITERATIONS), [X0], [N, defect], ["X"], ["N", "defect"])
 
 
+def _polar_multiply_adds(m: int, nz: int, k: int) -> tuple[int, int]:
+    """Multiply-adds of the polar step in the tangent form (:func:`_polar`) and in the row form
+    (:func:`_rowspace_polar`, less the products its projection shares with :func:`_project`)."""
+    tangent_form = 3 * nz * k * k + (3 * POLAR_ITERATIONS - 2) * k ** 3
+    row_form = nz * k * k + 2 * nz * k * m + nz * m * m + 2 * k * m * m + 6 * POLAR_ITERATIONS * m ** 3
+    return tangent_form, row_form
+
+
+def rowspace(m: int, nz: int, k: int) -> bool:
+    """Whether the basis update runs in the row space (:func:`_rowspace_polar`): ``m`` rows of ``J`` (``m x nz``)
+    against a basis of ``k`` columns, where that form has fewer multiply-adds."""
+    tangent_form, row_form = _polar_multiply_adds(m, nz, k)
+    return row_form < tangent_form
+
+
+def polar_multiply_adds(m: int, nz: int, k: int, lowrank_factor: bool) -> int:
+    """Multiply-adds of the compact maps' polar step as it runs (the row form only beside a dense factor)."""
+    tangent_form, row_form = _polar_multiply_adds(m, nz, k)
+    return tangent_form if lowrank_factor else min(tangent_form, row_form)
+
+
+@lru_cache(maxsize=None)
+def _rowspace_polar(m: int, nz: int, k: int) -> ca.Function:
+    """(J, packed factor of ``J J^T + damping I``, damping, N_prev) -> (N, defect): :func:`_project` and
+    :func:`_polar` in one, with the Newton-Schulz iteration run on ``m x m`` matrices instead of ``k x k``.
+
+    With ``Y = (J J^T + damping I)^{-1} J N_prev``, the projection is ``X = N_prev - J^T Y`` and, for an
+    orthonormal ``N_prev``, ``X^T X = I - Y^T (J J^T + 2 damping I) Y``. Matrices ``I + Y^T T Y`` are closed
+    under products, ``(I + Y^T T Y)(I + Y^T U Y) = I + Y^T (T + U + T C U) Y`` with ``C = Y Y^T``, so every
+    iterate of :func:`_polar` is such a matrix and the iteration runs on its ``T``: O(m^3) a step. The
+    result ``N = X (I + Y^T P Y)`` costs O(nz k m), and the defect is measured on it, ``max |N^T N - I|``
+    (O(nz k^2), the part that stays). The iteration takes ``N_prev`` as orthonormal, so the defect
+    ``N_prev`` brings carries over to ``N`` instead of being corrected: it grows by round-off from step to
+    step, and past the layer's basis tolerance the basis is rebuilt by SVD, as when consecutive bases are
+    far apart. C: ``rk_rowspace_polar``.
+    """
+    J, L, damping, N_prev = ca.MX.sym("J", m, nz), ca.MX.sym("L", m, m), ca.MX.sym("damping"), ca.MX.sym("N_prev", nz, k)
+    Y = cholesky_solve(L, ca.mtimes(J, N_prev))
+    X = N_prev - ca.mtimes(J.T, Y)
+    C = ca.mtimes(Y, Y.T)
+
+    def product(T, U):
+        return T + U + ca.mtimes(ca.mtimes(T, C), U)
+
+    G = -(ca.mtimes(J, J.T) + 2 * damping * ca.DM.eye(m))
+    P = None
+    for i in range(POLAR_ITERATIONS):
+        M = -0.5 * G
+        P = M if P is None else product(P, M)
+        if i + 1 < POLAR_ITERATIONS:
+            G = product(M, product(G, M))
+    N = X + ca.mtimes(ca.mtimes(ca.mtimes(X, Y.T), P), Y) if POLAR_ITERATIONS else X
+    defect = ca.mmax(ca.fabs(ca.mtimes(N.T, N) - ca.DM.eye(k)))
+    return kernels.function("rowspace_polar", (m, nz, k, POLAR_ITERATIONS), [J, L, damping, N_prev], [N, defect],
+                            ["J", "L", "damping", "N_prev"], ["N", "defect"])
+
+
 def aligned_basis(pinv: CompactPseudoInverse, N_prev: ca.MX) -> tuple[ca.MX, ca.MX]:
-    """:func:`~roscom_opt.tangent.aligned_basis_sym`: the same projection and polar factor."""
+    """:func:`~roscom_opt.tangent.aligned_basis_sym`: the same projection and polar factor, in the row space
+    where that is cheaper (:func:`rowspace`)."""
+    (nz, k), m = N_prev.shape, pinv.J.size1()
+    if k and not pinv._lowrank and rowspace(m, nz, k):  # polar_multiply_adds holds the same rule
+        return _rowspace_polar(m, nz, k)(ca.densify(pinv.J), pinv._L, pinv.damping, N_prev)
     X = pinv.project(N_prev)
     if not X.size2():
         return X, ca.MX(0.0)

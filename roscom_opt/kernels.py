@@ -51,7 +51,8 @@ def _instance(kernel: str, sections: dict[str, str]) -> str:
     numbers = [p for p in parts if p.isdigit()]
     kind = "_".join(p for p in parts if not p.isdigit())
     sizes = {"lowrank_factor": ("RK_M", "RK_N"), "lowrank_solve": ("RK_M", "RK_N", "RK_K"),
-             "lowrank_project": ("RK_M", "RK_N", "RK_K"), "polar": ("RK_NZ", "RK_K", "RK_IT")}.get(kind)
+             "lowrank_project": ("RK_M", "RK_N", "RK_K"), "polar": ("RK_NZ", "RK_K", "RK_IT"),
+             "rowspace_polar": ("RK_M", "RK_NZ", "RK_K", "RK_IT")}.get(kind)
     if sizes is None or len(sizes) != len(numbers):
         raise CodegenError(f"no C kernel for the Function {kernel!r} (roscom_opt/templates/kernels.c)")
     text = sections["lowrank_solve" if kind == "lowrank_project" else kind]

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from roscom_opt import codegen, compact, kernels
+from roscom_opt import codegen, compact, fastcall, kernels, layer, tangent
 from roscom_opt.errors import CodegenError
 
 needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
@@ -85,3 +85,69 @@ def test_compiled_polar_kernel_equals_its_definition_and_the_polar_factor(tmp_pa
     U, _, Vt = np.linalg.svd(X, full_matrices=False)
     np.testing.assert_allclose(np.array(N_c), U @ Vt, atol=1e-10)
     assert float(defect_c) < 1e-12 and abs(float(defect_c) - float(defect_def)) < 1e-13
+
+
+RANK_TOL = 0.1  # large, so that a repeated row's damping moves the basis by more than round-off
+
+
+def _rowspace_basis(m, n):
+    """The aligned basis of ``J = [U, diag(e)]`` through the row-space kernel, beside the projection and
+    polar kernel it stands in for."""
+    nz = n + m
+    U, e, N = ca.MX.sym("U", m, n), ca.MX.sym("e", m), ca.MX.sym("N", nz, n)
+    pinv = compact.CompactPseudoInverse(ca.horzcat(U, ca.diag(e)), RANK_TOL)
+    N_row, defect_row = compact.aligned_basis(pinv, N)
+    N_std, defect_std = compact._polar(nz, n)(pinv.project(N))
+    return ca.Function("basis", [U, e, N], [N_row, defect_row, N_std, defect_std, pinv.smallest_pivot],
+                       ["U", "e", "N"], ["N_row", "defect_row", "N_std", "defect_std", "smallest_pivot"])
+
+
+@needs_cc
+@pytest.mark.parametrize("m, n", [(10, 50), (3, 17), (9, 30)])
+def test_compiled_rowspace_kernel_equals_its_definition_and_the_tangent_form(tmp_path, m, n):
+    """Few rows against a large basis take the row-space kernel. It equals its definition to round-off and
+    the projection and polar factor it replaces, at full rank and with a repeated row (damped)."""
+    nz, k = n + m, n
+    assert compact.rowspace(m, nz, k) and not compact.rowspace(64, 71, 7)
+    fn = _rowspace_basis(m, n)
+    compiled = codegen.compile_functions({"basis": fn}, directory=tmp_path)["basis"]
+    kernel = kernels.name("rowspace_polar", m, nz, k, compact.POLAR_ITERATIONS)
+    assert f"static int {kernel}(" in codegen.generate([fn], tmp_path, "basis").read_text()
+    rng = np.random.default_rng(m)
+    U, e = rng.normal(size=(m, n)), rng.uniform(0.1, 1.0, m)
+    e[:2] = 0.0
+    N_prev = tangent.null_space_svd(np.hstack([U, np.diag(e)]) + 0.03 * rng.normal(size=(m, nz)), k)
+    repeated = U.copy()
+    repeated[1] = repeated[0]
+    for rows, damped in ((U, False), (repeated, True)):
+        definition = [np.array(v) for v in fn(rows, e, N_prev)]
+        c = [np.array(v) for v in compiled(rows, e, N_prev)]
+        assert (c[4].item() < RANK_TOL) == damped  # the damping is on where the rows repeat
+        np.testing.assert_allclose(c[0], definition[0], rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(c[0], c[2], atol=1e-13)
+        assert c[1].item() < 1e-13 and abs(c[1].item() - definition[1].item()) < 1e-13
+
+
+@needs_cc
+def test_rowspace_basis_stays_orthonormal_along_a_trajectory(tmp_path):
+    """The row-space iteration takes the previous basis as orthonormal and does not correct its defect, so
+    the defect can only grow by round-off: along 5000 steps of turning rows it stays far below the
+    layer's basis tolerance, and the basis stays that of the tangent form."""
+    m, n = 10, 50
+    compiled = codegen.compile_functions({"basis": _rowspace_basis(m, n)}, directory=tmp_path)["basis"]
+    rng = np.random.default_rng(0)
+    A, B, e = rng.normal(size=(m, n)), rng.normal(size=(m, n)), rng.uniform(0.1, 1.0, m)
+    start = tangent.null_space_svd(np.hstack([A, np.diag(e)]), n).ravel(order="F")
+    inputs = {"U": np.empty(m * n), "e": e, "N": np.empty(start.size)}
+    basis = fastcall.BoundFunction(compiled, inputs)  # the compiled code without CasADi's Python call around it
+    N_row, N_std = start.copy(), start.copy()
+    for t in range(5000):
+        inputs["U"][:] = (A * np.cos(4e-3 * t) + B * np.sin(4e-3 * t)).ravel(order="F")
+        inputs["N"][:] = N_row
+        basis.trigger()
+        N_row[:], defect = basis.out["N_row"], basis.out["defect_row"][0]
+        inputs["N"][:] = N_std
+        basis.trigger()
+        N_std[:] = basis.out["N_std"]
+    assert defect < 1e-12 < layer.BASIS_TOLERANCE
+    np.testing.assert_allclose(N_row, N_std, atol=1e-12)

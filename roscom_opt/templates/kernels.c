@@ -28,6 +28,93 @@ static const casadi_real* rk_input(const casadi_real* x, casadi_real* zeros, lon
   return zeros;
 }
 
+/* c = a b, a (rows x inner) and b (inner x cols), all column-major, in tiles of 4 x 4 held in
+ * registers. Each entry is summed over the inner index in order from 0, as one column at a time
+ * would sum it, so the tiles change the speed and not the bits; a Gram matrix R^T R comes out
+ * symmetric to the bit, since r_i r_j and r_j r_i are the same product. With lower set (a square
+ * product known to be symmetric), only the tiles and entries on and below the diagonal are formed. */
+RK_INLINE void rk_product(const casadi_real* a, const casadi_real* b, casadi_real* c, long rows, long inner, long cols,
+                          int lower) {
+  enum { t = 4 };
+  long i, j, l, rt = rows - rows % t, ct = cols - cols % t;
+  int ii, jj;
+  if (rows < 2 * t || cols < 2 * t) { /* too small for tiles: their edges would be most of it */
+    for (j = 0; j < cols; ++j) {
+      casadi_real* cj = c + j * rows;
+      long first = lower ? j : 0;
+      RK_UNROLL
+      for (i = first; i < rows; ++i) cj[i] = 0.0;
+      RK_UNROLL
+      for (l = 0; l < inner; ++l) {
+        const casadi_real* al = a + l * rows;
+        casadi_real blj = b[j * inner + l];
+        RK_UNROLL
+        for (i = first; i < rows; ++i) cj[i] += al[i] * blj;
+      }
+    }
+    return;
+  }
+  for (j = 0; j < ct; j += t) {
+    for (i = lower ? j : 0; i < rt; i += t) {
+      casadi_real acc[t][t];
+      RK_UNROLL
+      for (jj = 0; jj < t; ++jj) {
+        RK_UNROLL
+        for (ii = 0; ii < t; ++ii) acc[jj][ii] = 0.0;
+      }
+      for (l = 0; l < inner; ++l) {
+        const casadi_real* al = a + l * rows + i;
+        RK_UNROLL
+        for (jj = 0; jj < t; ++jj) {
+          casadi_real blj = b[(j + jj) * inner + l];
+          RK_UNROLL
+          for (ii = 0; ii < t; ++ii) acc[jj][ii] += al[ii] * blj;
+        }
+      }
+      RK_UNROLL
+      for (jj = 0; jj < t; ++jj) {
+        RK_UNROLL
+        for (ii = 0; ii < t; ++ii) c[(j + jj) * rows + i + ii] = acc[jj][ii];
+      }
+    }
+  }
+  /* the edges: the rows below the last tile in the tiled columns, then the columns after them */
+  for (j = 0; j < cols; ++j)
+    for (i = j < ct ? rt : (lower ? j : 0); i < rows; ++i) {
+      casadi_real acc = 0.0;
+      RK_UNROLL
+      for (l = 0; l < inner; ++l) acc += a[l * rows + i] * b[j * inner + l];
+      c[j * rows + i] = acc;
+    }
+}
+
+/* at = a^T, a (rows x cols), both column-major. */
+RK_INLINE void rk_transpose(const casadi_real* a, casadi_real* at, long rows, long cols) {
+  long i, j;
+  for (i = 0; i < rows; ++i) {
+    RK_UNROLL
+    for (j = 0; j < cols; ++j) at[i * cols + j] = a[j * rows + i];
+  }
+}
+
+/* g = Y^T Y for Y (nz x k), through Y^T held column by column in xt (nz k values of scratch). */
+RK_INLINE void rk_gram(const casadi_real* y, casadi_real* xt, casadi_real* g, long nz, long k) {
+  long i, j;
+  rk_transpose(y, xt, nz, k);
+  rk_product(xt, y, g, k, nz, k, 1);
+  for (j = 1; j < k; ++j)
+    for (i = 0; i < j; ++i) g[j * k + i] = g[i * k + j];
+}
+
+/* max |g - I| for g (k x k). */
+RK_INLINE casadi_real rk_defect(const casadi_real* g, long k) {
+  casadi_real defect = 0.0;
+  long i, j;
+  for (j = 0; j < k; ++j)
+    for (i = 0; i < k; ++i) defect = fmax(defect, fabs(g[j * k + i] - (i == j)));
+  return defect;
+}
+
 /* @lowrank_factor
  * (U^T, d, damping) -> (F, smallest pivot): the factor of A = U U^T + diag(d) + damping I (U is
  * m x n) in the order of its rows. The Cholesky factor of A is L[i][j] = u_i . w_j (i > j) with
@@ -155,101 +242,104 @@ static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_real** res)
  * (X) -> (N, defect): the polar factor of X (nz x k) after RK_IT Newton-Schulz steps run on the
  * k x k Gram matrix (roscom_opt.compact._polar): G = X^T X, M_i = 1.5 I - 0.5 G_i,
  * P_{i+1} = P_i M_i, G_{i+1} = M_i G_i M_i; N = X P; the defect max |N^T N - I|. */
-/* c = a b, a (rows x inner) and b (inner x cols), all column-major, in tiles of 4 x 4 held in
- * registers. Each entry is summed over the inner index in order from 0, as one column at a time
- * would sum it, so the tiles change the speed and not the bits; a Gram matrix R^T R comes out
- * symmetric to the bit, since r_i r_j and r_j r_i are the same product. */
-RK_INLINE void rk_polar_product_RK_SIZES(const casadi_real* a, const casadi_real* b, casadi_real* c, long rows,
-                                         long inner, long cols) {
-  enum { t = 4 };
-  long i, j, l, rt = rows - rows % t, ct = cols - cols % t;
-  int ii, jj;
-  if (rows < 2 * t || cols < 2 * t) { /* too small for tiles: their edges would be most of it */
-    for (j = 0; j < cols; ++j) {
-      casadi_real* cj = c + j * rows;
-      RK_UNROLL
-      for (i = 0; i < rows; ++i) cj[i] = 0.0;
-      RK_UNROLL
-      for (l = 0; l < inner; ++l) {
-        const casadi_real* al = a + l * rows;
-        casadi_real blj = b[j * inner + l];
-        RK_UNROLL
-        for (i = 0; i < rows; ++i) cj[i] += al[i] * blj;
-      }
-    }
-    return;
-  }
-  for (j = 0; j < ct; j += t) {
-    for (i = 0; i < rt; i += t) {
-      casadi_real acc[t][t];
-      RK_UNROLL
-      for (jj = 0; jj < t; ++jj) {
-        RK_UNROLL
-        for (ii = 0; ii < t; ++ii) acc[jj][ii] = 0.0;
-      }
-      for (l = 0; l < inner; ++l) {
-        const casadi_real* al = a + l * rows + i;
-        RK_UNROLL
-        for (jj = 0; jj < t; ++jj) {
-          casadi_real blj = b[(j + jj) * inner + l];
-          RK_UNROLL
-          for (ii = 0; ii < t; ++ii) acc[jj][ii] += al[ii] * blj;
-        }
-      }
-      RK_UNROLL
-      for (jj = 0; jj < t; ++jj) {
-        RK_UNROLL
-        for (ii = 0; ii < t; ++ii) c[(j + jj) * rows + i + ii] = acc[jj][ii];
-      }
-    }
-  }
-  /* the edges: the rows below the last tile in the tiled columns, then the columns after them */
-  for (j = 0; j < cols; ++j)
-    for (i = j < ct ? rt : 0; i < rows; ++i) {
-      casadi_real acc = 0.0;
-      RK_UNROLL
-      for (l = 0; l < inner; ++l) acc += a[l * rows + i] * b[j * inner + l];
-      c[j * rows + i] = acc;
-    }
-}
-
-/* g = Y^T Y for Y (nz x k), through Y^T held column by column in xt (nz k values of scratch). */
-RK_INLINE void rk_polar_gram_RK_SIZES(const casadi_real* y, casadi_real* xt, casadi_real* g) {
-  enum { nz = RK_NZ, k = RK_K };
-  int j, a;
-  for (a = 0; a < nz; ++a) {
-    RK_UNROLL
-    for (j = 0; j < k; ++j) xt[a * k + j] = y[(long)j * nz + a];
-  }
-  rk_polar_product_RK_SIZES(xt, y, g, k, nz, k);
-}
-
 static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { nz = RK_NZ, k = RK_K, iterations = RK_IT };
-  casadi_real z0[nz * k], n0[nz * k], xt[nz * k], g[k * k], p[k * k], mm[k * k], tmp[k * k], defect = 0.0;
+  casadi_real z0[nz * k], n0[nz * k], xt[nz * k], g[k * k], p[k * k], mm[k * k], tmp[k * k];
   const casadi_real* x = rk_input(arg[0], z0, nz * k);
   casadi_real* out = res[0] ? res[0] : n0;
-  int i, j, it;
-  rk_polar_gram_RK_SIZES(x, xt, g); /* G = X^T X */
+  int i, it;
+  rk_gram(x, xt, g, nz, k); /* G = X^T X */
   for (i = 0; i < k * k; ++i) p[i] = 0.0; /* P = I where there are no iterations */
   for (i = 0; i < k; ++i) p[i * k + i] = 1.0;
   for (it = 0; it < iterations; ++it) {
     for (i = 0; i < k * k; ++i) mm[i] = -0.5 * g[i];
     for (i = 0; i < k; ++i) mm[i * k + i] += 1.5;
     if (it) { /* P = P M; the first P is M itself, as in the definition */
-      rk_polar_product_RK_SIZES(p, mm, tmp, k, k, k);
+      rk_product(p, mm, tmp, k, k, k, 0);
       for (i = 0; i < k * k; ++i) p[i] = tmp[i];
     } else {
       for (i = 0; i < k * k; ++i) p[i] = mm[i];
     }
     if (it + 1 == iterations) break;
-    rk_polar_product_RK_SIZES(g, mm, tmp, k, k, k); /* G = M (G M) */
-    rk_polar_product_RK_SIZES(mm, tmp, g, k, k, k);
+    rk_product(g, mm, tmp, k, k, k, 0); /* G = M (G M) */
+    rk_product(mm, tmp, g, k, k, k, 0);
   }
-  rk_polar_product_RK_SIZES(x, p, out, nz, k, k); /* N = X P */
-  rk_polar_gram_RK_SIZES(out, xt, g); /* the defect from N^T N, formed as G was */
-  for (j = 0; j < k; ++j)
-    for (i = 0; i < k; ++i) defect = fmax(defect, fabs(g[j * k + i] - (i == j)));
-  if (res[1]) res[1][0] = defect;
+  rk_product(x, p, out, nz, k, k, 0); /* N = X P */
+  rk_gram(out, xt, g, nz, k); /* the defect from N^T N, formed as G was */
+  if (res[1]) res[1][0] = rk_defect(g, k);
+  return 0;
+}
+
+/* @rowspace_polar
+ * (J, L, damping, N_prev) -> (N, defect): N_prev projected onto the null space of J (m x nz) and its
+ * polar factor after RK_IT Newton-Schulz steps, run on m x m matrices (roscom_opt.compact._rowspace_polar).
+ * L is the packed factor of J J^T + damping I (column j holds L[j][j], L[j+1][j], ...). With
+ * Y = (L L^T)^{-1} J N_prev and C = Y Y^T, the projection is X = N_prev - J^T Y, every iterate is
+ * I + Y^T T Y, held as T: X^T X as -(J J^T + 2 damping I), a product as T + U + T C U, M_i = 1.5 I - 0.5 G_i
+ * as -0.5 T(G_i). N = X + ((X Y^T) P) Y; the defect max |N^T N - I|. */
+/* out = T + U + T C U: the T of the product of the matrices that T and U stand for. */
+RK_INLINE void rk_rowspace_product_RK_SIZES(const casadi_real* t, const casadi_real* u, const casadi_real* c,
+                                           casadi_real* scratch, casadi_real* out) {
+  enum { m = RK_M };
+  int i;
+  rk_product(t, c, scratch, m, m, m, 0);
+  rk_product(scratch, u, out, m, m, m, 0);
+  RK_UNROLL
+  for (i = 0; i < m * m; ++i) out[i] += t[i] + u[i];
+}
+
+static int rk_rowspace_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
+  enum { m = RK_M, nz = RK_NZ, k = RK_K, iterations = RK_IT };
+  casadi_real z0[m * nz], z1[m * m], z3[nz * k], n0[nz * k];
+  casadi_real jt[nz * m], y[m * k], yt[k * m], x[nz * k], wide[nz * k], tall[nz * m], tall2[nz * m];
+  casadi_real c[m * m], g[m * m], p[m * m], mm[m * m], t1[m * m], t2[m * m], gram[k * k];
+  const casadi_real* J = rk_input(arg[0], z0, m * nz);
+  const casadi_real* L = rk_input(arg[1], z1, m * m);
+  const casadi_real* N_prev = rk_input(arg[3], z3, nz * k);
+  casadi_real damping = arg[2] ? arg[2][0] : 0.0;
+  casadi_real* out = res[0] ? res[0] : n0;
+  int i, j, col, it;
+  rk_product(J, N_prev, y, m, nz, k, 0); /* Y = (L L^T)^{-1} (J N_prev), column by column */
+  for (col = 0; col < k; ++col) {
+    casadi_real* b = y + (long)col * m;
+    for (j = 0; j < m; ++j) {
+      const casadi_real* lj = L + (long)j * m;
+      b[j] /= lj[0];
+      for (i = j + 1; i < m; ++i) b[i] -= lj[i - j] * b[j];
+    }
+    for (j = m - 1; j >= 0; --j) {
+      const casadi_real* lj = L + (long)j * m;
+      casadi_real acc = b[j];
+      for (i = j + 1; i < m; ++i) acc -= lj[i - j] * b[i];
+      b[j] = acc / lj[0];
+    }
+  }
+  rk_transpose(J, jt, m, nz);
+  rk_product(jt, y, wide, nz, m, k, 0); /* X = N_prev - J^T Y */
+  for (i = 0; i < nz * k; ++i) x[i] = N_prev[i] - wide[i];
+  rk_transpose(y, yt, m, k);
+  rk_product(y, yt, c, m, k, m, 0); /* C = Y Y^T */
+  rk_product(J, jt, g, m, nz, m, 0); /* T(X^T X) = -(J J^T + 2 damping I) */
+  for (i = 0; i < m * m; ++i) g[i] = -g[i];
+  for (i = 0; i < m; ++i) g[i * m + i] -= 2.0 * damping;
+  for (i = 0; i < m * m; ++i) p[i] = 0.0; /* T(I) = 0 where there are no iterations */
+  for (it = 0; it < iterations; ++it) {
+    for (i = 0; i < m * m; ++i) mm[i] = -0.5 * g[i];
+    if (it) { /* P = P M; the first P is M itself, as in the definition */
+      rk_rowspace_product_RK_SIZES(p, mm, c, t1, t2);
+      for (i = 0; i < m * m; ++i) p[i] = t2[i];
+    } else {
+      for (i = 0; i < m * m; ++i) p[i] = mm[i];
+    }
+    if (it + 1 == iterations) break;
+    rk_rowspace_product_RK_SIZES(g, mm, c, t1, t2); /* G = M (G M) */
+    rk_rowspace_product_RK_SIZES(mm, t2, c, t1, g);
+  }
+  rk_product(x, yt, tall, nz, k, m, 0); /* N = X + ((X Y^T) P) Y */
+  rk_product(tall, p, tall2, nz, m, m, 0);
+  rk_product(tall2, y, wide, nz, m, k, 0);
+  for (i = 0; i < nz * k; ++i) out[i] = x[i] + wide[i];
+  rk_gram(out, wide, gram, nz, k);
+  if (res[1]) res[1][0] = rk_defect(gram, k);
   return 0;
 }
