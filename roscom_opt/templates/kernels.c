@@ -20,6 +20,15 @@
 #define RK_INLINE static inline
 #endif
 
+/* Each kernel also built for AVX2 and chosen at load time where the CPU has it (glibc's ifunc): the
+ * same operations in the same order on wider registers, so the same bits; no FMA, which would round
+ * differently from the interpreted path. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__GLIBC__)
+#define RK_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define RK_CLONES
+#endif
+
 /* x, or the zeros that a NULL x stands for (written into the n values of zeros). */
 static const casadi_real* rk_input(const casadi_real* x, casadi_real* zeros, long n) {
   long i;
@@ -122,7 +131,7 @@ RK_INLINE casadi_real rk_defect(const casadi_real* g, long k) {
  * M_{j+1} = M_j - w_j w_j^T: m n^2 multiply-adds instead of m^3 / 6. A pivot at or below the floor
  * drops its column (w_j = 0), as the semi-definite Cholesky does. F holds [w_j; 1 / p_j] in column j
  * (the definition holds p_j: F is only passed from this kernel to the solves, which multiply). */
-static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_real** res) {
+RK_CLONES static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { m = RK_M, n = RK_N };
   casadi_real z0[n * m], z1[m], M[n * n], f0[(n + 1) * m], smallest = 0.0;
   const casadi_real* ut = rk_input(arg[0], z0, n * m);
@@ -173,7 +182,7 @@ static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_real** res
  * r += u_j x_j, whose final r is U^T X: 4 m n k multiply-adds. With RK_PROJECT, the inputs are
  * (U^T, F, N_q, E N_s) and B = U N_q + E N_s (the projection's J N_prev). t and r are held n x k
  * row by row (k contiguous), so the columns of B are swept together. */
-static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_real** res) {
+RK_CLONES static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { m = RK_M, n = RK_N, k = RK_K, project = RK_PROJECT };
   casadi_real z0[n * m], z1[(n + 1) * m], z2[m * k], z3[n * k], x0[m * k], t[n * k], r[n * k];
   const casadi_real* ut = rk_input(arg[0], z0, n * m);
@@ -242,7 +251,7 @@ static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_real** res)
  * (X) -> (N, defect): the polar factor of X (nz x k) after RK_IT Newton-Schulz steps run on the
  * k x k Gram matrix (roscom_opt.compact._polar): G = X^T X, M_i = 1.5 I - 0.5 G_i,
  * P_{i+1} = P_i M_i, G_{i+1} = M_i G_i M_i; N = X P; the defect max |N^T N - I|. */
-static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
+RK_CLONES static int rk_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { nz = RK_NZ, k = RK_K, iterations = RK_IT };
   casadi_real z0[nz * k], n0[nz * k], xt[nz * k], g[k * k], p[k * k], mm[k * k], tmp[k * k];
   const casadi_real* x = rk_input(arg[0], z0, nz * k);
@@ -288,7 +297,7 @@ RK_INLINE void rk_rowspace_product_RK_SIZES(const casadi_real* t, const casadi_r
   for (i = 0; i < m * m; ++i) out[i] += t[i] + u[i];
 }
 
-static int rk_rowspace_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
+RK_CLONES static int rk_rowspace_polar_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { m = RK_M, nz = RK_NZ, k = RK_K, iterations = RK_IT };
   casadi_real z0[m * nz], z1[m * m], z3[nz * k], n0[nz * k];
   casadi_real jt[nz * m], y[m * k], yt[k * m], x[nz * k], wide[nz * k], tall[nz * m], tall2[nz * m];
