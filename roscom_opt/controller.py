@@ -352,6 +352,7 @@ class CompiledStep:
         self._memory = np.zeros(self._size + 64, dtype=np.uint8)
         address = self._memory.ctypes.data
         self.address = address + (-address) % 64
+        self._view = self._memory[self.address - address:][:self._size]
         Params, Diagnostics, Head = _structs(manifold.nq, manifold.tangent_dim, manifold.n_rows)
         self._head = Head.from_address(self.address)
         self.diagnostics = self._head.diagnostics
@@ -399,7 +400,7 @@ class CompiledStep:
     @property
     def memory(self) -> np.ndarray:
         """The workspace's bytes (a view): a copy of them is the controller's whole state."""
-        return self._memory[self.address - self._memory.ctypes.data:][:self._size]
+        return self._view
 
     @property
     def ready(self) -> bool:
