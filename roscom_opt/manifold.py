@@ -281,7 +281,7 @@ class ConstraintManifold:
             ca.Function("e", [q, x, p, r], [g_rows]),
             ca.Function("jacobians", [q, s, x, p, r], [J_z, J_x]),
             ca.Function("drift", [q, s, x, p, r, dq, dx, K_c],
-                        [ca.jacobian(psi, ca.vertcat(q, x)) @ ca.vertcat(dq, dx)]))
+                        [ca.jtimes(psi, ca.vertcat(q, x), ca.vertcat(dq, dx))]))
         base_names = ["q", "s", "x", "p", "r"]
         T = ca.SX if self.resolved_map_form == "unrolled" else ca.MX
         if T is ca.MX and user.jacobians.n_instructions() > JACOBIAN_UNROLLED_MAX:

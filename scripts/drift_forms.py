@@ -1,5 +1,5 @@
-"""The acceleration level's drift term in two forms: the Jacobian of psi times (dq, dx), as the maps build
-it, against its forward directional derivative (``ca.jtimes``): instruction counts and the largest difference
+"""The acceleration level's drift term in two forms: the Jacobian of psi times (dq, dx), as the maps built
+it until 2026-12-22, against its forward directional derivative (``ca.jtimes``), as they build it now: instruction counts and the largest difference
 at the home pose with a random velocity (docs/architecture.md item 15).
 
     python scripts/drift_forms.py [--systems kuka64,kuka100,7x35,arm7]

@@ -245,21 +245,34 @@ def test_qp_mode_runs_the_compiled_step_and_equals_the_interpreted_path(level, m
     for layer in (compiled, interpreted):
         layer.reset(q, dq, x, ARM_P0, dx)
     rng = np.random.default_rng(2)
-    projected = 0
+    projected = resets = 0
     for _ in range(150):
         alpha = rng.uniform(-1, 1, 3)
+        before = compiled.diagnostics["basis_resets"]
         u = compiled.command(alpha, q, dq, x, dx, ARM_P0)
-        np.testing.assert_allclose(u, interpreted.command(alpha, q, dq, x, dx, ARM_P0), rtol=1e-9, atol=1e-10)
+        v = interpreted.command(alpha, q, dq, x, dx, ARM_P0)
+        assert interpreted.diagnostics["basis_resets"] == compiled.diagnostics["basis_resets"]
+        if compiled.diagnostics["basis_resets"] > before:
+            # The basis was rebuilt: after lost rank the previous basis, projected, has lost rank too, and
+            # its Procrustes rotation is not unique there, so the C step's Jacobi SVD and LAPACK's may pick
+            # different ones (docs/architecture.md item 15). Both commands stay in the box.
+            resets += 1
+            limit = kw["acceleration_limit"] if level == "acceleration" else kw["velocity_limit"]
+            assert max(np.abs(u).max(), np.abs(v).max()) <= limit + 1e-9
+        else:
+            np.testing.assert_allclose(u, v, rtol=1e-9, atol=1e-10)
         projected += compiled.diagnostics["qp_status"] != "reference feasible"
         interpreted.slack[:] = compiled.slack  # the same state next step (they part at thresholds otherwise)
         interpreted._N_prev[:] = compiled._N_prev
         interpreted._psi_prev[:] = compiled._psi_prev
+        interpreted._predicted[:] = compiled._c_predicted
+        interpreted._q_predicted[:] = compiled._c_q_predicted
         if level == "velocity":
             q = q + DT * u
         else:
             q, dq = q + DT * dq + 0.5 * DT ** 2 * u, dq + DT * u
             x = x + DT * dx
-    assert projected > 5
+    assert projected > 5 and resets <= 10
 
 
 def test_a_qp_failure_leaves_the_compiled_layer_as_it_was():
