@@ -274,14 +274,18 @@ class ConstraintManifold:
         J_z, J_x = ca.jacobian(c, z), ca.jacobian(c, x)
         dx, dq, K_c = ca.SX.sym("dx", self.nx), ca.SX.sym("dq", nq), ca.SX.sym("K_c")
         viability_free = J_z[:, :nq] @ dq + J_x @ dx + K_c * g_rows
-        psi = viability_free + self._h_rows(s)
+        # The drift, psi's rate along (dq, dx) (psi = viability_free + h(s), and h(s) depends on neither q
+        # nor x): forward over forward mode on the rows themselves, whose graph is much smaller than the
+        # Jacobian's in psi (8.5x fewer instructions at 50 joints x 10 rows, scripts/drift_forms.py).
+        v, dv = ca.vertcat(q, x), ca.vertcat(dq, dx)
+        row_rates = ca.jtimes(g_rows, v, dv)
+        drift = ca.jtimes(row_rates, v, dv) + K_c * row_rates
         # The user's rows stay SX, exact and sparse, in either form: the maps call these (inlined
         # when the maps are SX, emitted once and called when they are MX).
         user = _UserRows(
             ca.Function("e", [q, x, p, r], [g_rows]),
             ca.Function("jacobians", [q, s, x, p, r], [J_z, J_x]),
-            ca.Function("drift", [q, s, x, p, r, dq, dx, K_c],
-                        [ca.jtimes(psi, ca.vertcat(q, x), ca.vertcat(dq, dx))]))
+            ca.Function("drift", [q, s, x, p, r, dq, dx, K_c], [drift]))
         base_names = ["q", "s", "x", "p", "r"]
         T = ca.SX if self.resolved_map_form == "unrolled" else ca.MX
         if T is ca.MX and user.jacobians.n_instructions() > JACOBIAN_UNROLLED_MAX:
