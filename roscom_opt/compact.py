@@ -508,7 +508,7 @@ def aligned_basis(pinv: CompactPseudoInverse, N_prev: ca.MX) -> tuple[ca.MX, ca.
     """:func:`~roscom_opt.tangent.aligned_basis_sym`: the same projection and polar factor, in the row space
     where that is cheaper (:func:`rowspace`)."""
     (nz, k), m = N_prev.shape, pinv.J.size1()
-    if k and not pinv._lowrank and rowspace(m, nz, k):  # polar_multiply_adds holds the same rule
+    if k and not pinv._lowrank and rowspace(m, nz, k):  # the rule polar_multiply_adds counts by
         return _rowspace_polar(m, nz, k)(ca.densify(pinv.J), pinv._L, pinv.damping, N_prev)
     X = pinv.project(N_prev)
     if not X.size2():

@@ -39,6 +39,24 @@ def test_jacobians_match_finite_differences(slack):
         np.testing.assert_allclose(J_x, fd_x, rtol=1e-6, atol=1e-7)
 
 
+def test_the_acceleration_drift_is_psis_rate_along_the_velocity():
+    """The drift, forward over forward mode on the rows, is the rate of the viability rows psi along
+    (dq, dx) with the velocity held: central finite differences of ``viability_rows``."""
+    m = arm_set().tighten(0.99, "cvar")
+    _, user, _ = m._build_rows()
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q, x = ARM_Q0 + rng.normal(0, 0.3, 3), ARM_X0 + rng.normal(0, 0.1, 2)
+        dq, dx, s = rng.normal(0, 1.0, 3), rng.normal(0, 0.5, 2), rng.normal(0, 0.5, m.n_slack)
+        drift = np.array(user.drift(q, s, x, ARM_P0, m.offsets, dq, dx, 10.0)).ravel()
+
+        def psi(t):
+            return np.array(m.functions["viability_rows"](q + t * dq, x + t * dx, ARM_P0, m.offsets, dq, dx,
+                                                          10.0)).ravel()
+
+        np.testing.assert_allclose(drift, _fd(lambda t: psi(t[0]), np.zeros(1))[:, 0], rtol=1e-6, atol=1e-6)
+
+
 def test_rows_and_dimensions():
     m = arm_set().tighten(0.99, "var")
     assert m.row_labels() == ["tip_height:upper", "tip_height:lower", "wall", "obstacle", "joint0"]
