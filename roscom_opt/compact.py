@@ -42,13 +42,19 @@ KERNEL_UNROLLED_MAX = 4000
 # The polar kernel's own limit: the 7-joint arm's is 4900 multiply-adds, most of its map's
 # arithmetic, which MX products run slower than straight-line code.
 POLAR_UNROLLED_MAX = 5000
+# A low-rank kernel's definition (what the interpreted path evaluates, and what CasADi's MX common
+# subexpression elimination and code generation walk before kernels.substitute replaces its C) of at
+# most this many instructions is one SX expression; larger, a chain of MX calls of its per-row step.
+# Each walk costs time in the definition's size: at 50 joints x 100 rows, with the 2.5M-instruction
+# projection as SX, the velocity map's cse took 20 s and its code generation 16 s (2026-12-22).
+DEFINITION_UNROLLED_MAX = 50000
 # Rows per joint above which the pseudo-inverse takes the low-rank form (``lowrank``).
 LOWRANK_ROWS_PER_JOINT = 3
 
 
 def thresholds() -> tuple[int, ...]:
     """The size limits that choose this module's code; a built map's cache key must hold them."""
-    return STEP_UNROLLED_MAX, KERNEL_UNROLLED_MAX, POLAR_UNROLLED_MAX, LOWRANK_ROWS_PER_JOINT
+    return STEP_UNROLLED_MAX, KERNEL_UNROLLED_MAX, POLAR_UNROLLED_MAX, LOWRANK_ROWS_PER_JOINT, DEFINITION_UNROLLED_MAX
 
 
 def _step_type(multiply_adds: int):
@@ -242,6 +248,23 @@ def lowrank(m: int, n: int) -> bool:
     return m > LOWRANK_ROWS_PER_JOINT * n or (m > n and dense > KERNEL_UNROLLED_MAX)
 
 
+def _definition_type(instructions: int):
+    """SX for a kernel's definition of at most ``DEFINITION_UNROLLED_MAX`` instructions, else MX (a chain of calls)."""
+    return ca.SX if instructions <= DEFINITION_UNROLLED_MAX else ca.MX
+
+
+@lru_cache(maxsize=None)
+def _lowrank_factor_row(n: int) -> ca.Function:
+    """One row of :func:`_lowrank_factor`: (M_j, u_j, d_j, damping) -> (M_{j+1}, [w_j; p_j])."""
+    M, u, d, damping = ca.SX.sym("M", n, n), ca.SX.sym("u", n), ca.SX.sym("d"), ca.SX.sym("damping")
+    v = ca.mtimes(M, u)
+    pivot2 = d + damping + ca.dot(u, v)
+    p = ca.sqrt(ca.fmax(pivot2, _PIVOT_FLOOR))
+    w = ca.if_else(pivot2 > _PIVOT_FLOOR, v / p, ca.SX.zeros(n))
+    return ca.Function(f"lowrank_factor_row_{n}", [M, u, d, damping], [M - ca.mtimes(w, w.T), ca.vertcat(w, p)],
+                       ["M", "u", "d", "damping"], ["M_next", "F_col"])
+
+
 @lru_cache(maxsize=None)
 def _lowrank_factor(m: int, n: int) -> ca.Function:
     """(U^T, d, damping) -> (F, smallest pivot): the Cholesky factor of ``U U^T + diag(d) + damping I``.
@@ -252,19 +275,26 @@ def _lowrank_factor(m: int, n: int) -> ca.Function:
     space that the rows before ``j`` took). The pivots are the dense factor's, the floor drops a
     column as it does there. ``F`` holds ``[w_j; p_j]`` in column ``j``. C: ``rk_lowrank_factor``.
     """
-    UT, d, damping = ca.SX.sym("UT", n, m), ca.SX.sym("d", m), ca.SX.sym("damping")
-    M, columns, smallest = ca.SX.eye(n), [], None
+    T = _definition_type(3 * m * n * n)
+    UT, d, damping = T.sym("UT", n, m), T.sym("d", m), T.sym("damping")
+    row = _lowrank_factor_row(n)
+    M, columns = T(ca.DM.eye(n)), []
     for j in range(m):
-        u = UT[:, j]
-        v = ca.mtimes(M, u)
-        pivot2 = d[j] + damping + ca.dot(u, v)
-        p = ca.sqrt(ca.fmax(pivot2, _PIVOT_FLOOR))
-        w = ca.if_else(pivot2 > _PIVOT_FLOOR, v / p, ca.SX.zeros(n))
-        M = M - ca.mtimes(w, w.T)
-        columns.append(ca.vertcat(w, p))
-        smallest = p if j == 0 else ca.fmin(smallest, p)
-    return kernels.function("lowrank_factor", (m, n), [UT, d, damping], [ca.horzcat(*columns), smallest],
+        M, column = row(M, UT[:, j], d[j], damping)
+        columns.append(column)
+    F = ca.horzcat(*columns)
+    return kernels.function("lowrank_factor", (m, n), [UT, d, damping], [F, ca.mmin(F[n, :])],
                             ["UT", "d", "damping"], ["F", "smallest_pivot"])
+
+
+@lru_cache(maxsize=None)
+def _lowrank_substitution_row(n: int, k: int) -> ca.Function:
+    """One row of either substitution of :func:`_lowrank_solve`: (s, a_j, c_j, p_j, b_j) -> (s + c_j x_j, x_j)
+    with ``x_j = (b_j - a_j . s) / p_j``: forward ``(t, u_j, w_j)``, backward ``(r, w_j, u_j)``."""
+    s, a, c, p, b = ca.SX.sym("s", n, k), ca.SX.sym("a", n), ca.SX.sym("c", n), ca.SX.sym("p"), ca.SX.sym("b", 1, k)
+    x = (b - ca.mtimes(a.T, s)) / p
+    return ca.Function(f"lowrank_substitution_row_{n}_{k}", [s, a, c, p, b], [s + ca.mtimes(c, x), x],
+                       ["s", "a", "c", "p", "b"], ["s_next", "x"])
 
 
 @lru_cache(maxsize=None)
@@ -276,23 +306,23 @@ def _lowrank_solve(m: int, n: int, k: int, project: bool) -> ca.Function:
     multiply-adds. ``project``: the inputs are ``(U^T, F, N_q, E N_s)`` and ``B = U N_q + E N_s``
     (the projection's ``J N_prev``). C: ``rk_lowrank_solve``.
     """
-    UT, F = ca.SX.sym("UT", n, m), ca.SX.sym("F", n + 1, m)
+    T = _definition_type(4 * m * n * k)
+    UT, F = T.sym("UT", n, m), T.sym("F", n + 1, m)
     if project:
-        Nq, EN = ca.SX.sym("N_q", n, k), ca.SX.sym("EN", m, k)
+        Nq, EN = T.sym("N_q", n, k), T.sym("EN", m, k)
         inputs, names = [UT, F, Nq, EN], ["UT", "F", "N_q", "EN"]
         B = EN + ca.mtimes(UT.T, Nq)
     else:
-        B = ca.SX.sym("B", m, k)
+        B = T.sym("B", m, k)
         inputs, names = [UT, F, B], ["UT", "F", "B"]
-    t, ys = ca.SX.zeros(n, k), []
+    row = _lowrank_substitution_row(n, k)
+    t, ys = T.zeros(n, k), []
     for j in range(m):
-        y = (B[j, :] - ca.mtimes(UT[:, j].T, t)) / F[n, j]
-        t = t + ca.mtimes(F[:n, j], y)
+        t, y = row(t, UT[:, j], F[:n, j], F[n, j], B[j, :])
         ys.append(y)
-    r, xs = ca.SX.zeros(n, k), [None] * m
+    r, xs = T.zeros(n, k), [None] * m
     for j in reversed(range(m)):
-        xs[j] = (ys[j] - ca.mtimes(F[:n, j].T, r)) / F[n, j]
-        r = r + ca.mtimes(UT[:, j], xs[j])
+        r, xs[j] = row(r, F[:n, j], UT[:, j], F[n, j], ys[j])
     return kernels.function("lowrank_project" if project else "lowrank_solve", (m, n, k), inputs,
                             [ca.vertcat(*xs), r], names, ["X", "UtX"])
 

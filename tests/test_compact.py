@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from roscom_opt import compact
-from roscom_opt.tangent import DampedPseudoInverse, aligned_basis_sym, box_share_sym, null_space_svd
+from roscom_opt.tangent import _PIVOT_FLOOR, DampedPseudoInverse, aligned_basis_sym, box_share_sym, null_space_svd
 
 
 def _pair(m, n, k, rank_tol=1e-4):
@@ -111,6 +111,33 @@ def test_lowrank_form_agrees_with_unrolled(m, n, zero):
         args = [U, e, null_space_svd(J + 1e-3 * rng.normal(size=J.shape), J.shape[1] - m), rng.normal(size=m)]
         for a, b in zip(unrolled(*args), lowrank(*args)):
             np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-9, atol=1e-10)
+
+
+@pytest.mark.parametrize("project", [False, True])
+def test_lowrank_kernel_definitions_as_chains_of_calls_equal_the_expressions(monkeypatch, project):
+    """Above ``DEFINITION_UNROLLED_MAX`` a low-rank kernel's definition is a chain of MX calls of its row step: the
+    same numbers as its SX expression, a column dropped at the pivot floor included."""
+    m, n, k = 12, 3, 2
+    built = {}
+    for limit in (compact.DEFINITION_UNROLLED_MAX, 0):
+        monkeypatch.setattr(compact, "DEFINITION_UNROLLED_MAX", limit)
+        # Unwrapped: the cached kernels were built under the module's limit.
+        built[limit] = (compact._lowrank_factor.__wrapped__(m, n), compact._lowrank_solve.__wrapped__(m, n, k, project))
+    (factor, solve), (factor_chain, solve_chain) = built.values()
+    assert factor.is_a("SXFunction") and solve.is_a("SXFunction")
+    assert factor_chain.is_a("MXFunction") and solve_chain.is_a("MXFunction")
+    rng = np.random.default_rng(3)
+    UT = rng.normal(size=(n, m))
+    d = rng.uniform(0.1, 1.0, m)
+    UT[:, 5], d[5] = 0.0, 0.0  # a zero row, undamped: its pivot is at the floor
+    F, smallest = factor(UT, d, 0.0)
+    F_chain, smallest_chain = factor_chain(UT, d, 0.0)
+    assert float(smallest) == np.sqrt(_PIVOT_FLOOR)
+    np.testing.assert_allclose(np.array(F_chain), np.array(F), rtol=1e-14, atol=1e-15)
+    assert float(smallest_chain) == float(smallest)
+    rest = [rng.normal(size=(n, k)), rng.normal(size=(m, k))] if project else [rng.normal(size=(m, k))]
+    for a, b in zip(solve(UT, F, *rest), solve_chain(UT, F, *rest)):
+        np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-13, atol=1e-14)
 
 
 def test_lowrank_form_agrees_where_rank_is_lost():

@@ -50,6 +50,38 @@ def test_compiled_kernels_equal_their_definitions(tmp_path):
     np.testing.assert_allclose(np.array(compiled(*args)[0]), np.linalg.pinv(J) @ args[2], rtol=1e-8, atol=1e-10)
 
 
+@pytest.fixture
+def chain_definitions(monkeypatch):
+    """The low-rank kernels defined as chains of MX calls of their row step, as above ``DEFINITION_UNROLLED_MAX``."""
+    cached = (compact._lowrank_factor, compact._lowrank_solve)
+    for f in cached:
+        f.cache_clear()
+    monkeypatch.setattr(compact, "DEFINITION_UNROLLED_MAX", 0)
+    yield
+    for f in cached:
+        f.cache_clear()  # built under the patched limit
+
+
+@needs_cc
+def test_chain_definitions_generate_the_same_kernels_warning_free(tmp_path, chain_definitions):
+    fn = _lowrank_solver(40, 4, 3)
+    assert compact._lowrank_factor(40, 4).is_a("MXFunction") and compact._lowrank_solve(40, 4, 3, True).is_a("MXFunction")
+    text = codegen.generate([fn], tmp_path, "solver").read_text()
+    for kernel in ("rk_lowrank_factor_40_4", "rk_lowrank_solve_40_4_3", "rk_lowrank_project_40_4_3"):
+        assert f"return {kernel}(arg, res);" in text
+    assert "lowrank_factor_row" not in text and "lowrank_substitution_row" not in text  # the steps went with the bodies
+    run = subprocess.run(["cc", "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter", "-c",
+                          str(tmp_path / "solver.c"), "-o", str(tmp_path / "s.o")], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    compiled = codegen.compile_functions({"solver": fn}, directory=tmp_path / "built")["solver"]
+    rng = np.random.default_rng(1)
+    e = rng.uniform(0.1, 1.0, 40)
+    e[:3] = 0.0
+    args = [rng.normal(size=(40, 4)), e, rng.normal(size=(40, 3)), rng.normal(size=(44, 3))]
+    for a, b in zip(fn(*args), compiled(*args)):
+        np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-12, atol=1e-13)
+
+
 def test_substitute_leaves_files_without_kernels_alone():
     x = ca.SX.sym("x")
     gen = ca.CodeGenerator("plain.c")
