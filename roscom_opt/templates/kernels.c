@@ -1,7 +1,7 @@
 /* roscom_opt's linear-algebra kernels: allocation-free loops that replace the generated bodies of
  * the maps' kernel Functions (roscom_opt/kernels.py). Each computes what its CasADi definition in
- * roscom_opt/compact.py computes, in the same order up to round-off; the interpreted path runs
- * those definitions. Every kernel is written once per size (RK_M, RK_N, RK_K, RK_NZ, RK_IT are
+ * roscom_opt/compact.py computes, up to round-off: the same operations, in the same order except
+ * where a kernel's comment says it reassociates a sum. The interpreted path runs those definitions. Every kernel is written once per size (RK_M, RK_N, RK_K, RK_NZ, RK_IT are
  * replaced by the system's constants, RK_SIZES by them joined), so that the loops have constant
  * trip counts that the compiler unrolls and vectorises; scratch is on the stack, nothing is
  * allocated. A NULL input is all zeros and a NULL output is not wanted, as in CasADi's calling
@@ -181,10 +181,17 @@ RK_CLONES static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_
  * y_j = (b_j - u_j . t) / p_j, t += w_j y_j; back substitution x_j = (y_j - w_j . r) / p_j,
  * r += u_j x_j, whose final r is U^T X: 4 m n k multiply-adds. With RK_PROJECT, the inputs are
  * (U^T, F, N_q, E N_s) and B = U N_q + E N_s (the projection's J N_prev). t and r are held n x k
- * row by row (k contiguous), so the columns of B are swept together. */
+ * row by row (k contiguous), so the columns of B are swept together.
+ * Each row looks one row ahead: u_j . t is taken before t holds the previous row's w_{j-1} y_{j-1},
+ * and that row's share is added as l_j y_{j-1}, with l_j = u_j . w_{j-1} = L[j][j-1] (the same l_{j+1}
+ * serves the back substitution). The dot product then runs while the previous row is still being
+ * solved, and a row waits on the one before it for a multiply-add and a multiply instead of a whole
+ * dot product: with one column (the chord's solves) the rows are a latency-bound chain. With four
+ * columns or more the columns keep the core busy instead, and one sum per column is faster. */
 RK_CLONES static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_real** res) {
   enum { m = RK_M, n = RK_N, k = RK_K, project = RK_PROJECT };
   casadi_real z0[n * m], z1[(n + 1) * m], z2[m * k], z3[n * k], x0[m * k], t[n * k], r[n * k];
+  casadi_real ahead[m], prev[k];
   const casadi_real* ut = rk_input(arg[0], z0, n * m);
   const casadi_real* f = rk_input(arg[1], z1, (n + 1) * m);
   const casadi_real* b = rk_input(arg[project ? 3 : 2], z2, m * k);
@@ -192,11 +199,14 @@ RK_CLONES static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_r
   casadi_real* x = res[0] ? res[0] : x0;
   int i, j, c;
   for (i = 0; i < n * k; ++i) t[i] = r[i] = 0.0;
-  for (j = 0; j < m; ++j) {
+  for (j = 0; j < m; ++j) { /* t holds rows 0 .. j-2 */
     const casadi_real *u = ut + (long)j * n, *w = f + (long)j * (n + 1);
-    casadi_real acc[k];
+    casadi_real acc[k], odd[k];
     RK_UNROLL
-    for (c = 0; c < k; ++c) acc[c] = b[(long)c * m + j];
+    for (c = 0; c < k; ++c) {
+      acc[c] = b[(long)c * m + j];
+      odd[c] = 0.0;
+    }
     if (project) {
       RK_UNROLL
       for (c = 0; c < k; ++c) {
@@ -205,41 +215,66 @@ RK_CLONES static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_r
       }
     }
     RK_UNROLL
-    for (i = 0; i < n; ++i) {
+    for (i = 0; i < n; ++i) { /* with few columns, two partial sums halve the dot product's chain */
+      casadi_real* part = k < 4 && i % 2 ? odd : acc;
       RK_UNROLL
-      for (c = 0; c < k; ++c) acc[c] -= u[i] * t[i * k + c];
+      for (c = 0; c < k; ++c) part[c] -= u[i] * t[i * k + c];
+    }
+    if (j) {
+      const casadi_real* w_prev = w - (n + 1);
+      casadi_real l = 0.0;
+      RK_UNROLL
+      for (i = 0; i < n; ++i) l += u[i] * w_prev[i];
+      ahead[j] = l;
+      RK_UNROLL
+      for (c = 0; c < k; ++c) acc[c] = (acc[c] + odd[c] - l * prev[c]) * w[n];
+      RK_UNROLL
+      for (i = 0; i < n; ++i) {
+        RK_UNROLL
+        for (c = 0; c < k; ++c) t[i * k + c] += w_prev[i] * prev[c];
+      }
+    } else {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) acc[c] = (acc[c] + odd[c]) * w[n];
     }
     RK_UNROLL
-    for (c = 0; c < k; ++c) {
-      acc[c] *= w[n];
-      x[(long)c * m + j] = acc[c];
-    }
-    RK_UNROLL
-    for (i = 0; i < n; ++i) {
-      RK_UNROLL
-      for (c = 0; c < k; ++c) t[i * k + c] += w[i] * acc[c];
-    }
+    for (c = 0; c < k; ++c) x[(long)c * m + j] = prev[c] = acc[c];
   }
-  for (j = m - 1; j >= 0; --j) {
-    const casadi_real *u = ut + (long)j * n, *w = f + (long)j * (n + 1);
-    casadi_real acc[k];
-    RK_UNROLL
-    for (c = 0; c < k; ++c) acc[c] = x[(long)c * m + j];
-    RK_UNROLL
-    for (i = 0; i < n; ++i) {
-      RK_UNROLL
-      for (c = 0; c < k; ++c) acc[c] -= w[i] * r[i * k + c];
-    }
+  for (j = m - 1; j >= 0; --j) { /* r holds rows j+2 .. m-1 */
+    const casadi_real* w = f + (long)j * (n + 1);
+    casadi_real acc[k], odd[k];
     RK_UNROLL
     for (c = 0; c < k; ++c) {
-      acc[c] *= w[n];
-      x[(long)c * m + j] = acc[c];
+      acc[c] = x[(long)c * m + j];
+      odd[c] = 0.0;
     }
     RK_UNROLL
     for (i = 0; i < n; ++i) {
+      casadi_real* part = k < 4 && i % 2 ? odd : acc;
       RK_UNROLL
-      for (c = 0; c < k; ++c) r[i * k + c] += u[i] * acc[c];
+      for (c = 0; c < k; ++c) part[c] -= w[i] * r[i * k + c];
     }
+    if (j + 1 < m) {
+      const casadi_real* u_next = ut + (long)(j + 1) * n;
+      casadi_real l = ahead[j + 1];
+      RK_UNROLL
+      for (c = 0; c < k; ++c) acc[c] = (acc[c] + odd[c] - l * prev[c]) * w[n];
+      RK_UNROLL
+      for (i = 0; i < n; ++i) {
+        RK_UNROLL
+        for (c = 0; c < k; ++c) r[i * k + c] += u_next[i] * prev[c];
+      }
+    } else {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) acc[c] = (acc[c] + odd[c]) * w[n];
+    }
+    RK_UNROLL
+    for (c = 0; c < k; ++c) x[(long)c * m + j] = prev[c] = acc[c];
+  }
+  RK_UNROLL
+  for (i = 0; i < n; ++i) { /* the first row's share */
+    RK_UNROLL
+    for (c = 0; c < k; ++c) r[i * k + c] += ut[i] * prev[c];
   }
   if (res[1])
     for (c = 0; c < k; ++c)
