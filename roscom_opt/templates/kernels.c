@@ -106,9 +106,35 @@ RK_INLINE void rk_transpose(const casadi_real* a, casadi_real* at, long rows, lo
   }
 }
 
-/* g = Y^T Y for Y (nz x k), through Y^T held column by column in xt (nz k values of scratch). */
+/* g = Y^T Y for Y (nz x k). With fewer than the product's tiles' 8 columns, each entry is a dot of
+ * two columns of Y in 16 partial sums (vectors the compiler keeps in registers): through the
+ * product's untiled path such a Gram matrix (a 7-joint basis, nz ~ 100) ran at a third of the
+ * speed, each entry one chain of nz dependent additions. Otherwise through Y^T held column by
+ * column in xt (nz k values of scratch) and the tiled product. */
 RK_INLINE void rk_gram(const casadi_real* y, casadi_real* xt, casadi_real* g, long nz, long k) {
-  long i, j;
+  enum { lanes = 16 };
+  long i, j, l;
+  if (k < 8) {
+    long lt = nz - nz % lanes;
+    int q, r;
+    for (j = 0; j < k; ++j)
+      for (i = j; i < k; ++i) {
+        const casadi_real *a = y + i * nz, *b = y + j * nz;
+        casadi_real part[lanes], sum;
+        RK_UNROLL
+        for (q = 0; q < lanes; ++q) part[q] = 0.0;
+        for (l = 0; l < lt; l += lanes) {
+          RK_UNROLL
+          for (q = 0; q < lanes; ++q) part[q] += a[l + q] * b[l + q];
+        }
+        for (q = 1; q < lanes; q *= 2) /* pairwise, lanes a power of two */
+          for (r = 0; r < lanes; r += 2 * q) part[r] += part[r + q];
+        sum = part[0];
+        for (; l < nz; ++l) sum += a[l] * b[l];
+        g[j * k + i] = g[i * k + j] = sum;
+      }
+    return;
+  }
   rk_transpose(y, xt, nz, k);
   rk_product(xt, y, g, k, nz, k, 1);
   for (j = 1; j < k; ++j)
