@@ -367,6 +367,11 @@ class CompiledStep:
         self.view = view
         out = view("out")
         self.outputs = {k: out[o:o + n] for k, (o, n) in source.outputs.items()}
+        # The members up to the first of the scratch (positions, as templates/controller.h lays them out):
+        # the options, the diagnostics and what a step carries to the next.
+        carried = member(self.address, b"positions", ctypes.byref(ctypes.c_long())) - self.address
+        self._carried = self._view[:carried]
+        self._out = out
         self.params = Params()
         self._set_params(options)
         if self._init(self.address, ctypes.addressof(self.params), None, None, None, None) < 0:
@@ -405,6 +410,26 @@ class CompiledStep:
     @property
     def ready(self) -> bool:
         return bool(self._head.ready)
+
+
+class Checkpoint:
+    """What a step of a :class:`CompiledStep` changes that outlives it, copied into buffers allocated once: the
+    carried state (with the options and diagnostics) and the outputs, not the scratch (the Jacobians, the SVD's
+    and CasADi's work vectors), which is most of a workspace (220 kB at 7 joints x 64 rows) and which no step
+    reads before writing. QP mode saves one before every step, so that a projection that raises can put the
+    step back."""
+
+    def __init__(self, step: CompiledStep):
+        self._regions = (step._carried, step._out)
+        self._saved = tuple(np.empty_like(region) for region in self._regions)
+
+    def save(self) -> None:
+        for region, saved in zip(self._regions, self._saved):
+            saved[...] = region
+
+    def restore(self) -> None:
+        for region, saved in zip(self._regions, self._saved):
+            region[...] = saved
 
 
 # The libraries this process loaded, by what their sources are made from: a second layer on the same

@@ -217,7 +217,7 @@ class SafetyLayer:
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
             if not self._eq_rows.size:  # all rows inequalities, in order: a slice takes them without a copy
                 self._in_rows = slice(None)
-            self._qp_saved = np.empty_like(self._c.memory) if self._c is not None else None
+            self._qp_checkpoint = c_step.Checkpoint(self._c) if self._c is not None else None
         self._offsets_version = m.offsets_version
         self._ready = False
 
@@ -456,17 +456,17 @@ class SafetyLayer:
         t.cap[m.slack_rows] = TRACKING_CAP_SHARE * np.maximum(found.room[m.slack_rows], 0.0) if not found.empty else 0.0
         self._cap_pending = False
 
-    def _snapshot(self, memory: np.ndarray | None = None):
+    def _snapshot(self, checkpoint: "c_step.Checkpoint | None" = None):
         """What a failed reset or step restores: the carried state, its flags and the diagnostics.
 
-        The carried state is copied into ``memory`` where one is given (a buffer the caller owns), else into a
-        new array.
+        The compiled workspace is saved into ``checkpoint`` where one is given (what a step changes, into
+        buffers allocated once), else copied whole.
         """
-        carried = self._c.memory if self._c is not None else self._carried
-        if memory is None:
-            memory = carried.copy()
+        if checkpoint is not None:
+            checkpoint.save()
+            memory = checkpoint
         else:
-            memory[...] = carried
+            memory = (self._c.memory if self._c is not None else self._carried).copy()
         count = self._tracking.samples if self._tracking is not None else 0
         capped = self._tracking.capped if self._tracking is not None else False
         return (memory, count, capped, self._ready, self._has_prediction if self._c is None else None,
@@ -475,7 +475,9 @@ class SafetyLayer:
     def _restore(self, snapshot) -> None:
         memory, count, capped, self._ready, has_prediction, self._warned_infeasible, self._cap_pending, diagnostics \
             = snapshot
-        if self._c is not None:
+        if isinstance(memory, c_step.Checkpoint):
+            memory.restore()
+        elif self._c is not None:
             self._c.memory[...] = memory
         else:
             self._carried[:] = memory
@@ -654,7 +656,7 @@ class SafetyLayer:
             self._new_offsets()
         ptr = self._pointers
         # QP mode projects after the step: a projection that raises puts the workspace back as it was.
-        snapshot = self._snapshot(self._qp_saved) if self._qp is not None else None
+        snapshot = self._snapshot(self._qp_checkpoint) if self._qp is not None else None
         code = self._c.step(ptr["alpha"], *self._state_pointers(q, dq, x, dx, p), ptr["command"])
         if code:
             if code < 0:

@@ -283,10 +283,16 @@ def test_a_qp_failure_leaves_the_compiled_layer_as_it_was():
                            compiled=True)
     start = np.array([0.0, 0.0])
     layer.reset(start)
-    before = (layer.slack.copy(), layer._N_prev.copy(), layer.diagnostics["steps"])
+
+    def state():
+        """The workspace's carried part (options, diagnostics, carried state), the outputs, the Python-side view."""
+        return (layer._c.memory[:layer._c._carried.size].copy(), *(v.copy() for v in layer.outputs.values()),
+                layer.slack.copy(), layer._N_prev.copy(), layer.diagnostics["steps"])
+
+    before = state()
     with pytest.raises(QPSolverError, match="infeasible"):
         layer.command([0.5], start)
-    after = (layer.slack.copy(), layer._N_prev.copy(), layer.diagnostics["steps"])
+    after = state()
     for a, b in zip(before, after):
         np.testing.assert_array_equal(a, b)
 
