@@ -49,13 +49,17 @@ def record(m, q0, p, steps, seed=1):
     """The QPs ``SafetyLayer(mode="qp")`` poses along a trajectory: (u_ref, A_eq, b_eq, A_in, b_in, lo, hi)."""
     layer = ro.SafetyLayer(m, 0.01, mode="qp", velocity_limit=1.5)
     problems = []
-    solve = layer._qp.solve
+    solve_step = layer._qp.solve_step
 
-    def spy(*data):
+    def spy(u_ref, A_eq, c_eq, A_in, c_in, lo, hi):
+        # The layer passes each row's room from u_ref (A (u - u_ref) <= c); recorded as bounds on u.
+        if A_eq is None:
+            A_eq, c_eq = np.zeros((0, u_ref.size)), np.zeros(0)
+        data = (u_ref, A_eq, c_eq + A_eq @ u_ref, A_in, c_in + A_in @ u_ref, lo, hi)
         problems.append(tuple(np.array(a, dtype=float, copy=True) for a in data))
-        return solve(*data)
+        return solve_step(u_ref, A_eq, c_eq, A_in, c_in, lo, hi)
 
-    layer._qp.solve = spy
+    layer._qp.solve_step = spy
     rng = np.random.default_rng(seed)
     q = q0.copy()
     layer.reset(q, None, None, p)

@@ -215,6 +215,7 @@ class SafetyLayer:
             eq = np.array([not r.has_slack for r in m.rows])
             self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
             self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
+            self._qp_room = np.empty(m.n_rows)
             if not self._eq_rows.size:  # all rows inequalities, in order: a slice takes them without a copy
                 self._in_rows = slice(None)
             self._qp_checkpoint = c_step.Checkpoint(self._c) if self._c is not None else None
@@ -818,15 +819,18 @@ class SafetyLayer:
     def _project(self, u_ref: np.ndarray) -> np.ndarray:
         out = self.outputs
         J_q, g, J_x_dx = self._J_q, out["g_rows"], out["J_x_dx"]
-        gamma = self.qp_gamma
+        gamma, dt = self.qp_gamma, self.dt
+        room = self._qp_room  # each row's room from u_ref: A (u - u_ref) <= room
         if self.level == "velocity":
             A = J_q
             if self._discrete:
                 # Rows linearised at the sampled prediction of u_ref, not at the current state:
                 # e(q + dt u) ~ e_next + dt J (u - u_ref) <= (1 - gamma dt) e.
-                b = A @ u_ref + ((1.0 - gamma * self.dt) * g - out["e_next"]) / self.dt
+                np.multiply(g, 1.0 - gamma * dt, out=room)
+                np.subtract(room, out["e_next"], out=room)
+                np.divide(room, dt, out=room)
             else:
-                b = -gamma * g - J_x_dx
+                np.subtract(-gamma * g - J_x_dx, A @ u_ref, out=room)
             lo, hi = -self.velocity_limit, self.velocity_limit
         elif self._discrete:
             # Rows at the sampled prediction of u_ref under the zero-order hold, with the map's bound:
@@ -834,19 +838,22 @@ class SafetyLayer:
             # meets to its round-off (BOX_TOLERANCE) wherever the box left room; an equality row keeps
             # the map's prediction (its target is the cascade's memory, not a decay of e). The box is
             # the velocity rows' (discrete.VelocityRows).
-            A = J_q * (0.5 * self.dt ** 2)
-            b = A @ u_ref + np.maximum(0.0, (1.0 - gamma * self.dt) * g) - out["e_next"] + BOX_TOLERANCE
-            b[self._eq_rows] = (A @ u_ref)[self._eq_rows]
-            rate = min(self.K_v, 1.0 / self.dt)
+            A = J_q * (0.5 * dt ** 2)
+            np.multiply(g, 1.0 - gamma * dt, out=room)
+            np.maximum(room, 0.0, out=room)
+            room += BOX_TOLERANCE - out["e_next"]
+            room[self._eq_rows] = 0.0
+            rate = min(self.K_v, 1.0 / dt)
             lo = np.maximum(-self.acceleration_limit, -rate * (self.velocity_limit + self._dq))
             hi = np.minimum(self.acceleration_limit, rate * (self.velocity_limit - self._dq))
         else:
-            A = J_q * self.dt
-            b = -gamma * g - J_x_dx - J_q @ self._dq
-            lo = np.maximum(-self.acceleration_limit, (-self.velocity_limit - self._dq) / self.dt)
-            hi = np.minimum(self.acceleration_limit, (self.velocity_limit - self._dq) / self.dt)
+            A = J_q * dt
+            np.subtract(-gamma * g - J_x_dx - J_q @ self._dq, A @ u_ref, out=room)
+            lo = np.maximum(-self.acceleration_limit, (-self.velocity_limit - self._dq) / dt)
+            hi = np.minimum(self.acceleration_limit, (self.velocity_limit - self._dq) / dt)
         eq, ineq = self._eq_rows, self._in_rows
-        result = self._qp.solve(u_ref, A[eq], b[eq], A[ineq], b[ineq], lo, hi)
+        A_eq, room_eq = (A[eq], room[eq]) if eq.size else (None, None)
+        result = self._qp.solve_step(u_ref, A_eq, room_eq, A[ineq], room[ineq], lo, hi)
         self.diagnostics["qp_status"] = result.status
         if result.status == REFERENCE_FEASIBLE:
             return u_ref

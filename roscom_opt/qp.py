@@ -19,9 +19,13 @@ Backends:
   ``qpsolvers.solve_problem``, which builds a problem per call;
   ``"qpsolvers:NAME"`` forces that path for any backend (``"qpsolvers:daqp"``).
 
-Every backend sees the data in one preallocated two-sided layout, box first:
-``lower <= [I; A_eq; A_in] u <= upper``, which is DAQP's own and, with the
-identity block, OSQP's; the residual check reads the same buffers.
+Every backend solves for the step from the reference, ``d = u - u_ref``:
+``min ||d||^2`` with the rows as bounds on it, ``A (u - u_ref) <= c`` (``c = b - A u_ref``), in one
+preallocated two-sided layout, box first: ``lower <= [I; A_eq; A_in] d <= upper``, which is DAQP's
+own and, with the identity block, OSQP's; the residual check reads the same buffers. In that form
+a feasible reference is one whose bounds hold ``d = 0``, a test without a product, and a caller
+that has the rows' room ``c`` already (the layer: the map's prediction) passes it to
+:meth:`ProjectionQP.solve_step`.
 """
 from __future__ import annotations
 
@@ -39,6 +43,7 @@ _DAQP_STATUS = {1: "solved", 2: "solved (soft constraints)", -1: "primal infeasi
                 -3: "unbounded", -4: "iteration limit", -5: "nonconvex", -6: "overdetermined initial active set"}
 _QPSOLVERS_PREFIX = "qpsolvers:"
 _max_reduce = np.maximum.reduce  # NaN-propagating, without ndarray.max's Python wrapper
+_min_reduce = np.minimum.reduce
 
 
 REFERENCE_FEASIBLE = "reference feasible"  # the status of a QP whose reference is its own solution
@@ -64,16 +69,16 @@ class ProjectionQP:
         self.solver = solver
         self.tolerance = float(tolerance)
         self.max_iter = int(max_iter)
-        self._q = np.empty(n)
-        # lower <= D u <= upper, D = [I; A_eq; A_in]: the box first, then the rows.
+        self._q = np.zeros(n)  # the objective's linear term in d: none
+        # lower <= D d <= upper, D = [I; A_eq; A_in]: the box first, then the rows.
         self._D = np.zeros((n + self.m, n))
         self._D[:n] = np.eye(n)
         self._A = self._D[n:]  # the rows, a C-contiguous view
         self._lower = np.empty(n + self.m)
         self._upper = np.empty(n + self.m)
         self._lower[n + n_eq:] = -np.inf
-        self._Du = np.empty(n + self.m)
-        self._gap = np.empty(2 * (n + self.m))  # [D u - upper; lower - D u]
+        self._Dd = np.empty(n + self.m)
+        self._gap = np.empty(2 * (n + self.m))  # [D d - upper; lower - D d]
         self._gap_hi, self._gap_lo = self._gap[:n + self.m], self._gap[n + self.m:]
         self._x = np.zeros(n)
         self._backend = solver
@@ -115,42 +120,48 @@ class ProjectionQP:
                          warm_starting=True, max_iter=max_iter, adaptive_rho=True)
 
     def solve(self, u_ref, A_eq, b_eq, A_in, b_in, lo, hi) -> QPResult:
+        """The projection of ``u_ref`` onto ``A_eq u = b_eq``, ``A_in u <= b_in``, ``lo <= u <= hi``."""
+        c_eq = b_eq - A_eq @ u_ref if self.n_eq else None
+        return self.solve_step(u_ref, A_eq, c_eq, A_in, b_in - A_in @ u_ref, lo, hi)
+
+    def solve_step(self, u_ref, A_eq, c_eq, A_in, c_in, lo, hi) -> QPResult:
+        """The same projection with the rows given as room from the reference: ``A_eq (u - u_ref) = c_eq``,
+        ``A_in (u - u_ref) <= c_in`` (``A_eq`` and ``c_eq`` unread without equality rows)."""
         # Every numpy call costs about a microsecond at these sizes, so the hot path makes few.
         n, ne = self.n, self.n_eq
         A, lower, upper = self._A, self._lower, self._upper
         A[ne:] = A_in
-        lower[:n] = lo
-        upper[:n] = hi
-        upper[n + ne:] = b_in
+        np.subtract(lo, u_ref, out=lower[:n])
+        np.subtract(hi, u_ref, out=upper[:n])
+        upper[n + ne:] = c_in
         if ne:
             A[:ne] = A_eq
-            lower[n:n + ne] = b_eq
-            upper[n:n + ne] = b_eq
-        if self._residual(u_ref) <= self.tolerance:
-            # A feasible reference is its own projection: exact, and no solver call.
+            lower[n:n + ne] = c_eq
+            upper[n:n + ne] = c_eq
+        # d = 0 holds every bound: the reference is its own projection, exact, and no solver call.
+        if max(float(_max_reduce(lower)), -float(_min_reduce(upper))) <= self.tolerance:
             self._x[:] = u_ref
             return QPResult(self._x, True, REFERENCE_FEASIBLE, 0.0)
-        np.negative(u_ref, out=self._q)
         if self._backend == "daqp":
-            x, status = self._solve_daqp()
+            d, status = self._solve_daqp()
         elif self._backend == "osqp":
-            x, status = self._solve_osqp()
+            d, status = self._solve_osqp()
         else:
-            x, status = self._solve_qpsolvers()
-        # x . x is inf or NaN exactly when some entry is (one cheap call, and no 0 * inf warning in D x).
-        if x is None or not math.isfinite(np.dot(x, x)):
+            d, status = self._solve_qpsolvers()
+        # d . d is inf or NaN exactly when some entry is (one cheap call, and no 0 * inf warning in D d).
+        if d is None or not math.isfinite(np.dot(d, d)):
             return QPResult(self._x, False, status, np.inf)
-        residual = self._residual(x)
-        self._x[:] = x
+        residual = self._residual(d)
+        np.add(u_ref, d, out=self._x)
         ok = residual <= 1e3 * self.tolerance + 1e-12
         return QPResult(self._x, ok, status if ok else f"{status} (residual {residual:.2e})", residual)
 
-    def _residual(self, x) -> float:
-        """The largest constraint violation of a finite ``x`` (0 when feasible)."""
-        Du = self._Du
-        np.dot(self._D, x, out=Du)
-        np.subtract(Du, self._upper, out=self._gap_hi)
-        np.subtract(self._lower, Du, out=self._gap_lo)
+    def _residual(self, d) -> float:
+        """The largest constraint violation of a finite step ``d`` (0 when feasible)."""
+        Dd = self._Dd
+        np.dot(self._D, d, out=Dd)
+        np.subtract(Dd, self._upper, out=self._gap_hi)
+        np.subtract(self._lower, Dd, out=self._gap_lo)
         return max(float(_max_reduce(self._gap)), 0.0) if self._gap.size else 0.0
 
     def _solve_osqp(self):
@@ -165,7 +176,7 @@ class ProjectionQP:
     def _solve_daqp(self):
         """One warm-started solve of the persistent DAQP workspace.
 
-        DAQP's layout is this class's: ``blower <= [u; A u] <= bupper`` (infinite
+        DAQP's layout is this class's: ``blower <= [d; A d] <= bupper`` (infinite
         bounds are its "no bound"), the equality rows flagged in ``sense``. A failed
         solve discards the workspace, so that the next one starts cold rather than
         from that state.
