@@ -46,7 +46,8 @@ POLAR_UNROLLED_MAX = 5000
 # subexpression elimination and code generation walk before kernels.substitute replaces its C) of at
 # most this many instructions is one SX expression; larger, a chain of MX calls of its per-row step.
 # Each walk costs time in the definition's size: at 50 joints x 100 rows, with the 2.5M-instruction
-# projection as SX, the velocity map's cse took 20 s and its code generation 16 s (2026-12-22).
+# projection as SX, the velocity map's cse took 11 s and its code generation 9 s of a 29 s set-up, and
+# 0.3 s each as chains (benchmarks/build_profile.py, with and without --definition-limit).
 DEFINITION_UNROLLED_MAX = 50000
 # Rows per joint above which the pseudo-inverse takes the low-rank form (``lowrank``).
 LOWRANK_ROWS_PER_JOINT = 3

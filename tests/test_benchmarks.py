@@ -198,6 +198,15 @@ def test_scaling_build_only(tmp_path):
 
 
 @pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
+@pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
+def test_build_profile(tmp_path):
+    res, out = _run("build_profile", tmp_path, "--min-s", "0")
+    assert res["system"] == "circle" and res["build_s"] > 0
+    timed = {(s["what"], s["function"]) for s in res["steps"]}
+    assert ("construct", "discrete_velocity_map") in timed
+    assert ("generate", "roscom_layer_discrete_velocity_map") in timed
+
+
 def test_qp_anchor(tmp_path):
     res, out = _run("qp_anchor", tmp_path, timeout=900)
     for name in ("7x35", "circle"):
