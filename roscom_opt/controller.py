@@ -325,6 +325,11 @@ def _structs(nq: int, action_dim: int, n_rows: int):
     return Params, Diagnostics, Head
 
 
+# The carried members that end the carried part of the workspace (templates/controller.h): each must lie
+# before its scratch, which a Checkpoint leaves out.
+_CARRIED_LAST = ("N_prev", "psi_prev", "innovation_sums", "pending", "lag_velocity")
+
+
 class CompiledStep:
     """One controller workspace in numpy memory, stepped by the compiled ``templates/controller.c``."""
 
@@ -370,6 +375,12 @@ class CompiledStep:
         # The members up to the first of the scratch (positions, as templates/controller.h lays them out):
         # the options, the diagnostics and what a step carries to the next.
         carried = member(self.address, b"positions", ctypes.byref(ctypes.c_long())) - self.address
+        for name in _CARRIED_LAST:
+            length = ctypes.c_long()
+            pointer = member(self.address, name.encode(), ctypes.byref(length))
+            if not pointer or pointer - self.address + ctypes.sizeof(ctypes.c_double) * length.value > carried:
+                raise CodegenError(f"the controller's member {name!r} lies in its scratch; "
+                                   "templates/controller.h must keep the carried state before 'positions'")
         self._carried = self._view[:carried]
         self._out = out
         self.params = Params()

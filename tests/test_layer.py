@@ -5,7 +5,7 @@ import pytest
 
 import roscom_opt as ro
 from conftest import ARM_P0, ARM_Q0, ARM_X0, CONFLICT_DX, arm_set, circle_set, conflict_obstacle
-from roscom_opt.errors import (ActionError, InvalidParameterError, QPSolverError, StartOutsideError,
+from roscom_opt.errors import (ActionError, CodegenError, InvalidParameterError, QPSolverError, StartOutsideError,
                                StartOutsideWarning, StateError)
 from roscom_opt.tangent import null_space_svd
 
@@ -295,6 +295,18 @@ def test_a_qp_failure_leaves_the_compiled_layer_as_it_was():
     after = state()
     for a, b in zip(before, after):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_carried_member_in_the_workspaces_scratch_is_refused(monkeypatch):
+    """The checkpoint saves the workspace up to its scratch: a layout with carried state past that is an error."""
+    from roscom_opt import controller
+    m = circle_set().tighten(0.99, "cvar")
+    options = ro.SafetyLayer(m, DT, compiled=True).step_options()
+    step = controller.CompiledStep(m, "velocity", "discrete", options)
+    assert 0 < step._carried.size < step.memory.size
+    monkeypatch.setattr(controller, "_CARRIED_LAST", controller._CARRIED_LAST + ("J_z",))
+    with pytest.raises(CodegenError, match="'J_z' lies in its scratch"):
+        controller.CompiledStep(m, "velocity", "discrete", options)
 
 
 @pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "interpreted"])

@@ -197,6 +197,8 @@ typedef struct {
   double v_lo[@UNAME@_DIM_(@UNAME@_NQ)], v_hi[@UNAME@_DIM_(@UNAME@_NQ)];
   double measured_q[@UNAME@_DIM_(@UNAME@_NQ)], measured_dq[@UNAME@_DIM_(@UNAME@_NQ)];
   double measured_x[@UNAME@_DIM_(@UNAME@_NX)];
+  /* From here on, scratch that no step reads before writing it: controller.Checkpoint (Python) saves the
+   * members above, with out, and not these. */
   double positions[@UNAME@_DIM_(@UNAME@_N_ROWS)];  /* init/reset: each row's slack-free value (> 0: outside) */
   double rows[@UNAME@_DIM_(@UNAME@_N_ROWS)];       /* the rows the slack is set from (velocity or viability) */
   double psi_start[@UNAME@_DIM_(@UNAME@_N_ROWS)];
