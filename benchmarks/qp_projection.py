@@ -181,7 +181,7 @@ def solve_breakdown(data, n, n_eq, n_in, number=3000):
                                             qp._upper.__setitem__(slice(0, n), hi),
                                             qp._upper.__setitem__(slice(n + n_eq, None), b_in)),
         "residual (once; twice per solve)": lambda: qp._residual(x),
-        "daqp Model.update": lambda: model.update(f=qp._q, A=qp._A, bupper=qp._upper, blower=qp._lower),
+        "daqp Model.update": lambda: model.update(A=qp._A, bupper=qp._upper, blower=qp._lower),
         "daqp Model.solve": model.solve,
         "finite check + copy out": lambda: (np.dot(x, x), qp._x.__setitem__(slice(None), x)),
     }

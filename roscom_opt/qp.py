@@ -69,7 +69,7 @@ class ProjectionQP:
         self.solver = solver
         self.tolerance = float(tolerance)
         self.max_iter = int(max_iter)
-        self._q = np.zeros(n)  # the objective's linear term in d: none
+        self._q = np.zeros(n)  # the objective's linear term in d: none, so set up once and never updated
         # lower <= D d <= upper, D = [I; A_eq; A_in]: the box first, then the rows.
         self._D = np.zeros((n + self.m, n))
         self._D[:n] = np.eye(n)
@@ -115,7 +115,7 @@ class ProjectionQP:
         self._Ax_dense = self._Ax.reshape(n, m + 1)[:, 1:]
         A = sp.csc_matrix((self._Ax.copy(), indices, indptr), shape=(n + m, n))
         self._osqp = osqp.OSQP()
-        self._osqp.setup(sp.identity(n, format="csc"), np.zeros(n), A, -np.ones(m + n), np.ones(m + n),
+        self._osqp.setup(sp.identity(n, format="csc"), self._q, A, -np.ones(m + n), np.ones(m + n),
                          verbose=False, eps_abs=self.tolerance, eps_rel=self.tolerance, polishing=True,
                          warm_starting=True, max_iter=max_iter, adaptive_rho=True)
 
@@ -166,7 +166,7 @@ class ProjectionQP:
 
     def _solve_osqp(self):
         self._Ax_dense[...] = self._A.T
-        self._osqp.update(q=self._q, l=self._lower, u=self._upper, Ax=self._Ax)
+        self._osqp.update(l=self._lower, u=self._upper, Ax=self._Ax)
         res = self._osqp.solve(raise_error=False)
         status = res.info.status
         if res.info.status_val not in (1, 2):  # solved, solved inaccurate
@@ -191,7 +191,7 @@ class ProjectionQP:
             self._daqp = model
         else:
             # An empty A cannot be updated (daqp indexes its first row); a box-only QP has none.
-            flag = self._daqp.update(f=self._q, A=self._A if self.m else None, bupper=self._upper,
+            flag = self._daqp.update(A=self._A if self.m else None, bupper=self._upper,
                                      blower=self._lower)
             if flag < 0:
                 self._daqp = None
