@@ -23,8 +23,10 @@ zero-order hold, so that the joints move and meet their velocity rows):
   - ``controller``: ``templates/controller.c`` around the map (checks, carry, copies);
   - ``libm``: sin, cos, sqrt, fmax.
 
-  The parts are CPU time under the profiler (sampling and the load slow the child down), so they
-  add up to more than the medians; read them as shares of the step.
+  The profiler records only while the child steps: it is enabled through a control FIFO after the
+  layer is built and reset, so that neither the build (CasADi's own evaluations) nor the start's
+  SVD is spread over the steps. The parts are CPU time under the profiler (sampling and the load
+  slow the child down), so they add up to more than the medians; read them as shares of the step.
 
 Needs ``perf`` (Linux, ``perf_event_paranoid`` <= 2); without it the table has the medians only.
 
@@ -67,7 +69,7 @@ SYSTEMS = "kuka64,kuka100,7x35"
 PARTS = ("factor", "solves", "projection", "polar", "rows e", "Jacobian", "map glue", "other Functions",
          "controller", "libm")
 # A generated Function's signature comment, then its definition.
-_SIGNATURE = re.compile(r"/\* (\w+):\([^\n]*\n(?:static )?int casadi_(f\d+)\(")
+_SIGNATURE = re.compile(r"/\* (\w+):\([^\n]*\n(?:ROSCOM_LARGE_FUNCTION )?(?:static )?int casadi_(f\d+)\(")
 
 
 ACCELERATION_LIMIT = 20.0
@@ -153,7 +155,10 @@ def part_of(dso: str, symbol: str, names: dict[str, str]) -> str | None:
     prefix = CompiledStep.NAME + "_"
     if symbol.startswith(prefix + "_f"):
         name = names.get(symbol[len(prefix) + 1:], "")
-        return {"e": "rows e", "jacobians": "Jacobian"}.get(name) or part_of(dso, name, names) or "other Functions"
+        if name in ("e", "jacobians") or "_e_rows" in name:  # _e_rows: the swept Jacobian's passes
+            return "rows e" if name == "e" else "Jacobian"
+        part = part_of(dso, name, names) if name else None
+        return part if part not in (None, "controller") else "other Functions"
     if symbol.startswith(prefix + "discrete_") or symbol.startswith(prefix + "_"):
         return "map glue"  # the map's body (casadi_f0, inlined in its entry point) and CasADi's helpers
     return "controller"
@@ -165,10 +170,14 @@ def profile(name: str, steps: int, level: str, names: dict[str, str]) -> dict[st
     if perf is None:
         return None
     with tempfile.TemporaryDirectory() as tmp:
-        data = Path(tmp) / "perf.data"
+        data, control, ack = Path(tmp) / "perf.data", Path(tmp) / "control", Path(tmp) / "ack"
+        os.mkfifo(control)
+        os.mkfifo(ack)
         child = [sys.executable, __file__, "--child", name, "--steps", str(steps), "--level", level]
-        done = subprocess.run([perf, "record", "-q", "-e", "cpu-clock:u", "-F", "5000", "-o", str(data), "--", *child],
-                              capture_output=True, text=True)
+        done = subprocess.run([perf, "record", "-q", "-e", "cpu-clock:u", "-F", "5000", "-D", "-1",
+                               f"--control=fifo:{control},{ack}", "-o", str(data), "--", *child],
+                              capture_output=True, text=True, env=dict(os.environ, STEP_PROFILE_CONTROL=str(control),
+                                                                       STEP_PROFILE_ACK=str(ack)))
         if done.returncode != 0:
             print(f"perf record failed: {done.stderr[-500:]}")
             return None
@@ -187,6 +196,12 @@ def profile(name: str, steps: int, level: str, names: dict[str, str]) -> dict[st
 
 def child(name: str, steps: int, level: str) -> None:
     _, q0, layer = layer_for(name, level)
+    control, ack = os.environ.get("STEP_PROFILE_CONTROL"), os.environ.get("STEP_PROFILE_ACK")
+    if control:  # under profile(): start recording now that the layer is built and reset
+        with open(control, "w") as fifo:
+            fifo.write("enable\n")
+        with open(ack) as fifo:
+            fifo.readline()
     times = run_steps(layer, q0, steps, level, alone=False)
     print(f"profiled: {steps} commands, median {times['command']['median_us']:.1f} us")
 
