@@ -23,6 +23,23 @@ from .errors import CodegenError, CompilerNotFoundError, UnsafePathError
 # ...) bind inside it and are inlined, rather than going through the PLT as calls that another
 # library could replace.
 CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-semantic-interposition")
+# The user's rows and their derivatives (the Functions manifold._UserRows holds, under these names)
+# compile at -O1 where their C is more than LARGE_FUNCTION_LINES lines (about an instruction a line).
+# gcc -O2's passes over one function (partial redundancy elimination, register allocation over
+# thousands of live temporaries) grow faster than its size, and CasADi has eliminated the common
+# subexpressions already: the symbolic Jacobian of 50 joints x 10 rows, 26k instructions, compiles in
+# 7.4 s at -O1 against 23.8 s, and runs as fast (benchmarks/jacobian_forms.py). Not the maps' linear
+# algebra: the 7-joint unrolled maps and the arm's polar kernel (10k to 24k lines) ran 1.04x to 1.26x
+# slower at -O1 (benchmarks/step_profile.py --before, results/benchmarks/step_profile_o1_linear_algebra.json).
+USER_ROWS_FUNCTIONS = frozenset({"e", "jacobians", "drift"})
+LARGE_FUNCTION_LINES = 10000
+_LARGE_ATTRIBUTE = """/* The user's rows' large Functions compile at -O1 (roscom_opt.codegen.USER_ROWS_FUNCTIONS). */
+#if defined(__GNUC__) && !defined(__clang__)
+#define ROSCOM_LARGE_FUNCTION __attribute__((optimize("O1")))
+#else
+#define ROSCOM_LARGE_FUNCTION
+#endif
+"""
 
 
 _C_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
@@ -68,8 +85,21 @@ def generate(functions: Iterable[ca.Function], directory, name: str = "roscom_ma
         gen.generate(str(directory.resolve()) + os.sep)
     except RuntimeError as exc:
         raise CodegenError(f"casadi could not generate C for {name!r} in {str(directory)!r}: {exc}") from exc
-    source.write_text(kernels.substitute(source.read_text()))
+    source.write_text(large_functions_at_o1(kernels.substitute(source.read_text())))
     return source
+
+
+def large_functions_at_o1(text: str) -> str:
+    """``text`` (generated C) with each of the user's rows' Functions of more than ``LARGE_FUNCTION_LINES``
+    lines marked for -O1 (``USER_ROWS_FUNCTIONS``)."""
+    marked = kernels.DEFINITION.sub(
+        lambda found: found[0].replace("static int", "ROSCOM_LARGE_FUNCTION static int", 1)
+        if found["name"] in USER_ROWS_FUNCTIONS and found["body"].count("\n") >= LARGE_FUNCTION_LINES
+        else found[0], text)
+    if marked == text:
+        return text
+    at = kernels.DEFINITION.search(text).start()  # the marks lie inside the definitions, after their starts
+    return marked[:at] + _LARGE_ATTRIBUTE + "\n" + marked[at:]
 
 
 def write_example(functions: Iterable[ca.Function], directory, function: str = "velocity_map",

@@ -21,7 +21,7 @@ from .errors import CodegenError
 PREFIX = "rk_"
 _SOURCE = Path(__file__).with_name("templates") / "kernels.c"
 # One generated Function: its signature comment, its definition, its body up to the closing brace.
-_DEFINITION = re.compile(
+DEFINITION = re.compile(
     r"/\* (?P<name>\w+):\([^\n]*\)->\([^\n]*\) \*/\n"
     r"static int (?P<symbol>\w+)\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
     r"casadi_real\* w, int mem\) \{\n(?P<body>.*?)\n\}\n", re.S)
@@ -74,14 +74,14 @@ def substitute(text: str) -> str:
         head = match[0][:match.start("body") - match.start()]
         return head + f"  (void)iw; (void)w; (void)mem;\n  return {match['name']}(arg, res);\n}}\n"
 
-    text = _DEFINITION.sub(body, text)
+    text = DEFINITION.sub(body, text)
     if not found:
         return text
     text = _without_unused(text)
     sections = _sections()
     code = sections["common"] + "".join(_instance(k, sections) for k in dict.fromkeys(found))
     # The kernels' loops go before the first generated Function (after CasADi's helpers).
-    first = _DEFINITION.search(text)
+    first = DEFINITION.search(text)
     return text[:first.start()] + code + "\n" + text[first.start():]
 
 
@@ -89,7 +89,7 @@ def _without_unused(text: str) -> str:
     """Remove static Functions, sparsity patterns and constants that nothing references any more."""
     while True:
         removed = False
-        for pattern in (_DEFINITION, _CONSTANT):
+        for pattern in (DEFINITION, _CONSTANT):
             for match in list(pattern.finditer(text)):
                 symbol = match["symbol"]
                 define = f"#define {symbol} CASADI_PREFIX({symbol[len('casadi_'):]})\n"

@@ -207,6 +207,18 @@ def test_build_profile(tmp_path):
     assert ("generate", "roscom_layer_discrete_velocity_map") in timed
 
 
+@pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
+def test_jacobian_forms(tmp_path):
+    """Both forms of a chain's Jacobian compile, run, and give the same derivatives."""
+    res, out = _run("jacobian_forms", tmp_path, "--o2")
+    forms = res["20x20"]
+    assert set(forms) == {"symbolic", "symbolic -O2", "swept"}
+    for form in forms.values():
+        assert form["instructions"] > 0 and form["compile_s"] > 0 and form["call_us"] > 0
+        assert form["max_difference"] < 1e-12
+    assert forms["swept"]["instructions"] > forms["symbolic"]["instructions"] and "call us" in out
+
+
 def test_qp_anchor(tmp_path):
     res, out = _run("qp_anchor", tmp_path, timeout=900)
     for name in ("7x35", "circle"):

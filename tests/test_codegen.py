@@ -6,7 +6,7 @@ import pytest
 
 import roscom_opt as ro
 from conftest import ARM_P0, ARM_Q0, ARM_X0, arm_set, circle_set, needs_cc
-from roscom_opt import codegen
+from roscom_opt import codegen, kernels
 from roscom_opt.errors import CodegenError, CompilerNotFoundError, UnsafePathError
 
 
@@ -45,6 +45,51 @@ def test_compiled_functions_equal_python_path(make, tmp_path):
             got = compiled[name].call(args)
             for e, g in zip(expected, got):
                 np.testing.assert_allclose(np.array(g), np.array(e), rtol=1e-9, atol=1e-9, err_msg=name)
+
+
+def _marked(text: str, name: str) -> bool:
+    """Whether the generated Function ``name`` carries the -O1 mark."""
+    return "*/\nROSCOM_LARGE_FUNCTION static int" in text.split(f"/* {name}:(", 1)[1][:2000]
+
+
+@needs_cc
+def test_the_user_rows_large_functions_compile_at_o1_warning_free_and_equal_the_python_path(monkeypatch, tmp_path):
+    """Of the user's rows' Functions, those over codegen.LARGE_FUNCTION_LINES lines are marked for -O1, and
+    no other Function however large; here the limit is lowered to sit between the sizes of the arm's."""
+    import casadi as ca
+    cs = arm_set()
+    rows = ca.vertcat(*[c.expr for c in cs])
+    x = ca.vertcat(cs.q, cs.x, cs.p)
+    functions = {"e": ca.Function("e", [x], [rows]), "jacobians": ca.Function("jacobians", [x], [ca.jacobian(rows, x)]),
+                 "gram": ca.Function("gram", [x], [ca.jacobian(rows, x) @ ca.jacobian(rows, x).T])}
+    monkeypatch.setattr(codegen, "LARGE_FUNCTION_LINES", 10 ** 9)
+    plain = codegen.generate(functions.values(), tmp_path / "plain", "marked").read_text()
+    lines = {found["name"]: found["body"].count("\n") for found in kernels.DEFINITION.finditer(plain)}
+    assert lines["e"] < lines["jacobians"] and lines["e"] < lines["gram"]
+    monkeypatch.setattr(codegen, "LARGE_FUNCTION_LINES", lines["e"] + 1)
+    source = codegen.generate(functions.values(), tmp_path / "c", "marked")
+    text = source.read_text()
+    assert {name for name in functions if _marked(text, name)} == {"jacobians"}
+    assert text.count("#define ROSCOM_LARGE_FUNCTION") == 2  # once for gcc, once (empty) for the others
+    assert text.replace("ROSCOM_LARGE_FUNCTION static int", "static int").replace(codegen._LARGE_ATTRIBUTE + "\n", "") == plain
+    run = subprocess.run(["cc", "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-unused-parameter", "-c", str(source), "-o",
+                          str(tmp_path / "marked.o")], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    compiled = codegen.compile_functions(functions, directory=tmp_path / "lib")
+    rng = np.random.default_rng(3)
+    for name, fn in functions.items():
+        for _ in range(5):
+            point = np.concatenate([ARM_Q0, ARM_X0, ARM_P0]) + rng.normal(0, 0.1, x.numel())
+            np.testing.assert_allclose(np.array(compiled[name](point)), np.array(fn(point)), rtol=1e-12, atol=1e-12,
+                                       err_msg=name)
+
+
+def test_the_manifold_names_its_user_rows_as_codegen_expects():
+    """codegen marks the user's rows' Functions by their names: the manifold must give them those names."""
+    m = arm_set().tighten(0.99, "cvar")
+    m.map_form = "compact"
+    user = m._build_rows()[1]
+    assert {fn.name() for fn in (user.e, user.jacobians, user.drift)} == codegen.USER_ROWS_FUNCTIONS
 
 
 @needs_cc
