@@ -31,7 +31,11 @@ from .tangent import POLAR_ITERATIONS, DampedPseudoInverse, aligned_basis_sym, b
 
 RISKS = ("var", "cvar", "cantelli", "exact", "none")
 MAP_FORMS = ("auto", "unrolled", "compact")
-AUTO_UNROLLED_MAX = 8000
+# ``auto`` unrolls the maps' linear algebra up to this many multiply-adds (``unrolled_size``). Between 4000
+# and 8000 (6 and 7 joints with a few rows) the unrolled form's cold set-up took up to 11.0 s at the
+# acceleration level (7 x 6), against 4.4 s compact (benchmarks/scaling.py --build-only); its command
+# is the faster, by 3% to 19% (benchmarks/step_profile.py --before; BENCHMARKS.md section 8).
+AUTO_UNROLLED_MAX = 4000
 # The user's rows' Jacobian is one symbolic SX Function up to this many instructions, else a sweep of
 # one pass of the rows per row or variable (``_swept_jacobians``), for MX maps. Each pass evaluates
 # the rows again: at 50 joints x 10 rows the sweep runs 40.9k instructions a call (16.2 us) against

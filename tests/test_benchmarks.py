@@ -219,6 +219,15 @@ def test_jacobian_forms(tmp_path):
     assert forms["swept"]["instructions"] > forms["symbolic"]["instructions"] and "call us" in out
 
 
+@pytest.mark.skipif(not _has_compiler(), reason="no C compiler")
+def test_chord_iterations(tmp_path):
+    """Fewer chord iterations move the command, by less the more there are: the first differs, the rest shrink."""
+    res, out = _run("chord_iterations", tmp_path)
+    by_count = res["systems"]["7x35"]
+    assert set(by_count) == {str(k) for k in range(1, res["reference_iterations"])}
+    assert by_count["1"]["max"] > 0 and by_count["1"]["max"] >= by_count["4"]["max"] and "median" in out
+
+
 def test_qp_anchor(tmp_path):
     res, out = _run("qp_anchor", tmp_path, timeout=900)
     for name in ("7x35", "circle"):
