@@ -38,11 +38,12 @@ MAP_FORMS = ("auto", "unrolled", "compact")
 AUTO_UNROLLED_MAX = 4000
 # The user's rows' Jacobian is one symbolic SX Function up to this many instructions, else a sweep of
 # one pass of the rows per row or variable (``_swept_jacobians``), for MX maps. Each pass evaluates
-# the rows again: at 50 joints x 10 rows the sweep runs 40.9k instructions a call (16.2 us) against
-# the symbolic 26.0k (7.3 us), which compiles in 7.9 s at -O1 (codegen.LARGE_FUNCTION_LINES;
+# the rows again: at 50 joints x 10 rows the sweep runs 40.9k instructions a call (16.3 us) against
+# the symbolic 26.0k (7.0 us), which compiles in 7.4 s at -O1 (codegen.LARGE_FUNCTION_LINES;
 # benchmarks/jacobian_forms.py). Not above: gcc's time on one function is not its size's (50 x 30's
-# 39k instructions took 9.1 s, 50 x 100's 48.7k 4.8 s), and with the symbolic form 50 x 30's layer
-# took 31.5 s to build at the acceleration level (23.8 s swept; benchmarks/scaling.py --build-only).
+# 39k instructions took 9.9 s, 50 x 100's 48.7k 4.3 s), and with the symbolic form 50 x 30's layer
+# took 31.5 s to build at the acceleration level (23.8 s swept; benchmarks/scaling.py --build-only,
+# results/benchmarks/build_jacobian_{symbolic_to_50000,swept_1ce30f2}.json).
 JACOBIAN_UNROLLED_MAX = 30000
 # A manifold's attributes that set numbers only (the maps take them as the input r), never a graph:
 # every other attribute is part of the key under which built maps are shared (build_key).
