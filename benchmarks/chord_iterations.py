@@ -56,11 +56,10 @@ def main(argv=None):
     print(f"{'system':10s} {'iterations':>10s} {'median max|du|':>15s} {'largest':>10s}   (against {full} iterations)")
     results = {}
     for name in systems:
-        m, _ = build(name)
+        m, q0 = build(name)
         rng = np.random.default_rng(0)
         actions = rng.uniform(-1, 1, (steps, m.tangent_dim))
         reference = commands(name, full, actions, None)
-        q0 = build(name)[1]
         states = np.cumsum(np.vstack([q0, DT * reference[:-1]]), axis=0)
         results[name] = {}
         for k in range(1, full):

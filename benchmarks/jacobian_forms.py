@@ -6,9 +6,9 @@ pass of the rows per row (or one forward pass per variable), each of which evalu
 forward part again, their sines and cosines included. For each system this prints:
 
 - the instructions a call runs in each form (the swept form: a pass's times the passes);
-- gcc's wall time on each form's generated C with the library's flags (``codegen.CFLAGS``, under which
-  a Function of over ``codegen.LARGE_FUNCTION_LINES`` lines compiles at -O1), and with ``--o2`` also
-  the symbolic form with every Function at -O2;
+- gcc's wall time on each form's generated C as the library generates and compiles it (``codegen.CFLAGS``;
+  a ``jacobians`` Function of ``codegen.LARGE_FUNCTION_LINES`` lines or more is marked for -O1,
+  ``codegen.USER_ROWS_FUNCTIONS``), and with ``--o2`` also the symbolic form with that mark removed;
 - the median time of one call of each, from a C loop (``clock_gettime``, 200 calls a sample, the
   fastest of 20 samples: the loop runs alone, so the minimum is the figure least moved by the load),
   and the largest difference of their entries.
@@ -109,7 +109,7 @@ def measure(fn: ca.Function, directory: Path, strip_o1: bool = False) -> dict:
 def main(argv=None):
     ap = parser(__doc__, 0)
     ap.add_argument("--systems", default=SYSTEMS, help=f"comma-separated (default {SYSTEMS})")
-    ap.add_argument("--o2", action="store_true", help="also compile the symbolic form with every Function at -O2")
+    ap.add_argument("--o2", action="store_true", help="also compile the symbolic form without its -O1 mark")
     args = ap.parse_args(argv)
     systems = ["20x20"] if args.quick else args.systems.split(",")
     print(f"{'system':8s} {'form':11s} {'instructions':>12s} {'-O1':>4s} {'compile s':>9s} {'call us':>8s}"

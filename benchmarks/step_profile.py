@@ -157,8 +157,8 @@ def part_of(dso: str, symbol: str, names: dict[str, str]) -> str | None:
         name = names.get(symbol[len(prefix) + 1:], "")
         if name in ("e", "jacobians") or "_e_rows" in name:  # _e_rows: the swept Jacobian's passes
             return "rows e" if name == "e" else "Jacobian"
-        part = part_of(dso, name, names) if name else None
-        return part if part not in (None, "controller") else "other Functions"
+        part = part_of(dso, name, names) if name else "controller"
+        return "other Functions" if part == "controller" else part  # an internal Function no kernel claims
     if symbol.startswith(prefix + "discrete_") or symbol.startswith(prefix + "_"):
         return "map glue"  # the map's body (casadi_f0, inlined in its entry point) and CasADi's helpers
     return "controller"

@@ -24,7 +24,7 @@ from .errors import CodegenError, CompilerNotFoundError, UnsafePathError
 # library could replace.
 CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-semantic-interposition")
 # The user's rows and their derivatives (the Functions manifold._UserRows holds, under these names)
-# compile at -O1 where their C is more than LARGE_FUNCTION_LINES lines (about an instruction a line).
+# compile at -O1 where their C is LARGE_FUNCTION_LINES lines or more (about an instruction a line).
 # gcc -O2's passes over one function (partial redundancy elimination, register allocation over
 # thousands of live temporaries) grow faster than its size, and CasADi has eliminated the common
 # subexpressions already: the symbolic Jacobian of 50 joints x 10 rows, 26k instructions, compiles in
@@ -90,8 +90,8 @@ def generate(functions: Iterable[ca.Function], directory, name: str = "roscom_ma
 
 
 def large_functions_at_o1(text: str) -> str:
-    """``text`` (generated C) with each of the user's rows' Functions of more than ``LARGE_FUNCTION_LINES``
-    lines marked for -O1 (``USER_ROWS_FUNCTIONS``)."""
+    """``text`` (generated C) with each of the user's rows' Functions of ``LARGE_FUNCTION_LINES`` lines or more
+    marked for -O1 (``USER_ROWS_FUNCTIONS``)."""
     marked = kernels.DEFINITION.sub(
         lambda found: found[0].replace("static int", "ROSCOM_LARGE_FUNCTION static int", 1)
         if found["name"] in USER_ROWS_FUNCTIONS and found["body"].count("\n") >= LARGE_FUNCTION_LINES
