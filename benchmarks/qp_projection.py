@@ -47,7 +47,9 @@ TARGET_US, TARGET_ERROR = 30.0, 1e-6  # arm QP with the chosen default (BENCHMAR
 
 def record(m, q0, p, steps, seed=1):
     """The QPs ``SafetyLayer(mode="qp")`` poses along a trajectory: (u_ref, A_eq, b_eq, A_in, b_in, lo, hi)."""
-    layer = ro.SafetyLayer(m, 0.01, mode="qp", velocity_limit=1.5)
+    # Interpreted, so that every QP passes through ProjectionQP.solve_step (the compiled step writes its rows
+    # in C and calls the solver only where the reference does not stand): the same rows either way.
+    layer = ro.SafetyLayer(m, 0.01, mode="qp", velocity_limit=1.5, compiled=False)
     problems = []
     solve_step = layer._qp.solve_step
 

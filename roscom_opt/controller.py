@@ -102,6 +102,12 @@ class ControllerSource:
             offset += self.map.nnz_out(i)
         self.n_out = offset
 
+    @property
+    def projection_order(self) -> list[int]:
+        """The rows in QP mode's order (``NAME_projection_rows``): held equalities first, then the slack rows."""
+        rows = self.manifold.rows
+        return [i for i, row in enumerate(rows) if not row.has_slack] + [i for i, row in enumerate(rows) if row.has_slack]
+
     def key(self) -> tuple:
         """Everything the files are written from: equal keys, equal C."""
         return self.manifold.build_key(), self.level, self.discretisation, self.name, self.delay
@@ -129,6 +135,8 @@ class ControllerSource:
             "@RANK_TOL@": _c_double(m.rank_tol), "@SLACK_EXP@": str(int(m.slack.kind == "exp")),
             "@SLACK_BETA@": _c_double(m.slack.beta),
             "@SLACK_ROWS@": ", ".join(str(int(i)) for i in m.slack_rows) or "0",
+            "@N_HELD@": str(sum(not row.has_slack for row in m.rows)),
+            "@PROJECTION_ORDER@": ", ".join(str(i) for i in self.projection_order) or "0",
             "@OUTPUT_NAMES@": ", ".join(self.outputs),
             "@WORK_SIZES@": "\n".join([
                 f"#define {upper}_N_OUT {max(self.n_out, 1)} /* the map's outputs, back to back */",
@@ -277,7 +285,8 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
         raise InvalidParameterError(f"{path}: `layer_options` has no 'dt' (the control period the map is built for)")
     if system.layer_options.get("mode", "nullspace") != "nullspace":
         raise InvalidParameterError(f"{path}: layer_options mode={system.layer_options['mode']!r}: the C controller is "
-                                    "the null-space map; the QP projection stays in Python (SafetyLayer)")
+                                    "the null-space map and ships no QP solver: generate it in null-space mode and "
+                                    "solve the projection from NAME_projection_rows' data with your own")
     name = check_name(name)
     layer = system.layer(compiled=False)  # checks every option, names a bad level or limit
     layer.reset(system.q0, system.dq0, system.x0, system.p0, system.dx0)  # the tracking cap at the start
@@ -347,6 +356,9 @@ class CompiledStep:
         self._reset.argtypes, self._reset.restype = [vp] * 6, c_int
         self._set_offsets = getattr(lib, f"{prefix}_set_offsets")
         self._set_offsets.argtypes, self._set_offsets.restype = [vp] * 2, c_int
+        self._projection_rows = getattr(lib, f"{prefix}_projection_rows")
+        self._projection_rows.argtypes = [vp, ctypes.c_double, ctypes.c_double, vp, vp, vp, vp]
+        self._projection_rows.restype = c_int
         self._init = getattr(lib, f"{prefix}_init_params")
         self._init.argtypes, self._init.restype = [vp] * 6, c_int
         size = getattr(lib, f"{prefix}_workspace_size")
@@ -412,6 +424,10 @@ class CompiledStep:
 
     def step(self, alpha, q, dq, x, dx, p, u) -> int:
         return self._step(self.address, alpha, q, dq, x, dx, p, u)
+
+    def projection_rows(self, gamma: float, tolerance: float, u_ref, A, lower, upper) -> int:
+        """QP mode's data after a step (``NAME_projection_rows``): 1 where ``u_ref`` stands, 0 where a QP must move it."""
+        return self._projection_rows(self.address, gamma, tolerance, u_ref, A, lower, upper)
 
     @property
     def memory(self) -> np.ndarray:

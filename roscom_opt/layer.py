@@ -144,7 +144,7 @@ class SafetyLayer:
                                      ("discretisation", discretisation, DISCRETISATIONS)):
             if value not in allowed:
                 raise InvalidParameterError(f"{name} must be one of {allowed}, got {shown(value)}")
-        for name, value in (("dt", dt), ("K_c", K_c), ("K_v", K_v)):
+        for name, value in (("dt", dt), ("K_c", K_c), ("K_v", K_v), ("qp_gamma", K_c if qp_gamma is None else qp_gamma)):
             if not np.isfinite(value) or value <= 0:
                 raise InvalidParameterError(f"{name} must be finite and > 0, got {shown(value)}")
         self.manifold, self.level, self.mode = manifold, level, mode
@@ -219,6 +219,8 @@ class SafetyLayer:
             if not self._eq_rows.size:  # all rows inequalities, in order: a slice takes them without a copy
                 self._in_rows = slice(None)
             self._qp_checkpoint = c_step.Checkpoint(self._c) if self._c is not None else None
+            # The compiled step writes the QP's data straight into its buffers (NAME_projection_rows).
+            self._qp_pointers = tuple(b.ctypes.data for b in self._qp.buffers)
         self._offsets_version = m.offsets_version
         self._ready = False
 
@@ -673,7 +675,7 @@ class SafetyLayer:
             return self._command.copy()
         u_ref = self._command.copy()
         try:
-            command = self._project(u_ref)
+            command = self._project_compiled(u_ref)
         except BaseException:
             self._restore(snapshot)
             raise
@@ -817,6 +819,11 @@ class SafetyLayer:
         self._map.trigger()
 
     def _project(self, u_ref: np.ndarray) -> np.ndarray:
+        return self._settle(self._qp.solve_step(u_ref, *self._projection_data(u_ref)), u_ref)
+
+    def _projection_data(self, u_ref: np.ndarray) -> tuple:
+        """The QP's rows as room from ``u_ref`` (``ProjectionQP.solve_step``'s arguments after ``u_ref``), from the
+        last step's outputs; the compiled step computes the same in C (``NAME_projection_rows``)."""
         out = self.outputs
         J_q, g, J_x_dx = self._J_q, out["g_rows"], out["J_x_dx"]
         gamma, dt = self.qp_gamma, self.dt
@@ -853,13 +860,27 @@ class SafetyLayer:
             hi = np.minimum(self.acceleration_limit, (self.velocity_limit - self._dq) / dt)
         eq, ineq = self._eq_rows, self._in_rows
         A_eq, room_eq = (A[eq], room[eq]) if eq.size else (None, None)
-        result = self._qp.solve_step(u_ref, A_eq, room_eq, A[ineq], room[ineq], lo, hi)
-        self.diagnostics["qp_status"] = result.status
+        return A_eq, room_eq, A[ineq], room[ineq], lo, hi
+
+    def _project_compiled(self, u_ref: np.ndarray) -> np.ndarray:
+        """:meth:`_project` with the QP's data from the compiled step (the same rows, written in C)."""
+        qp = self._qp
+        code = self._c.projection_rows(self.qp_gamma, qp.tolerance, self._pointers["command"], *self._qp_pointers)
+        if code < 0:
+            raise StateError(f"the compiled step refused QP mode's rows (code {code})")
+        if code:  # the reference stands: its own projection, exact, and no solver call
+            self._diagnostics["qp_status"] = REFERENCE_FEASIBLE
+            return u_ref
+        return self._settle(qp.solve_filled(u_ref), u_ref)
+
+    def _settle(self, result, u_ref: np.ndarray) -> np.ndarray:
+        """The projection's command, or the fallback's where it failed."""
+        self._diagnostics["qp_status"] = result.status
         if result.status == REFERENCE_FEASIBLE:
             return u_ref
         if result.success:
             return result.u.copy()
-        self.diagnostics["qp_fallbacks"] += 1
+        self._diagnostics["qp_fallbacks"] += 1
         if self.qp_fallback == "raise":
             raise QPSolverError(f"QP projection failed: {result.status}")
         if self.qp_fallback == "stop":

@@ -127,6 +127,14 @@ class ProjectionQP:
     def solve_step(self, u_ref, A_eq, c_eq, A_in, c_in, lo, hi) -> QPResult:
         """The same projection with the rows given as room from the reference: ``A_eq (u - u_ref) = c_eq``,
         ``A_in (u - u_ref) <= c_in`` (``A_eq`` and ``c_eq`` unread without equality rows)."""
+        if self.fill(u_ref, A_eq, c_eq, A_in, c_in, lo, hi):
+            self._x[:] = u_ref
+            return QPResult(self._x, True, REFERENCE_FEASIBLE, 0.0)
+        return self.solve_filled(u_ref)
+
+    def fill(self, u_ref, A_eq, c_eq, A_in, c_in, lo, hi) -> bool:
+        """Write :meth:`solve_step`'s data into :attr:`buffers`; True where ``d = 0`` holds every bound, so that
+        the reference is its own projection (exact, and no solver call)."""
         # Every numpy call costs about a microsecond at these sizes, so the hot path makes few.
         n, ne = self.n, self.n_eq
         A, lower, upper = self._A, self._lower, self._upper
@@ -138,10 +146,17 @@ class ProjectionQP:
             A[:ne] = A_eq
             lower[n:n + ne] = c_eq
             upper[n:n + ne] = c_eq
-        # d = 0 holds every bound: the reference is its own projection, exact, and no solver call.
-        if max(float(_max_reduce(lower)), -float(_min_reduce(upper))) <= self.tolerance:
-            self._x[:] = u_ref
-            return QPResult(self._x, True, REFERENCE_FEASIBLE, 0.0)
+        return max(float(_max_reduce(lower)), -float(_min_reduce(upper))) <= self.tolerance
+
+    @property
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, lower, upper)``: the rows (``n_eq + n_in`` x ``n``, C order, equalities first) and the bounds
+        (box first) that :meth:`solve_filled` reads; a caller that computes them (the compiled step's
+        ``NAME_projection_rows``) writes them in place."""
+        return self._A, self._lower, self._upper
+
+    def solve_filled(self, u_ref) -> QPResult:
+        """The projection of ``u_ref`` from the data already in :attr:`buffers`, with a solver call."""
         if self._backend == "daqp":
             d, status = self._solve_daqp()
         elif self._backend == "osqp":

@@ -212,8 +212,62 @@ def test_a_name_that_is_not_a_c_identifier_is_refused(tmp_path, capsys, name):
 def test_qp_mode_is_refused_with_the_reason(tmp_path):
     path = tmp_path / "qp.py"
     path.write_text(ARM.read_text() + '\nlayer_options = {"dt": 0.01, "mode": "qp"}\n')
-    with pytest.raises(InvalidParameterError, match="QP projection stays in Python"):
+    with pytest.raises(InvalidParameterError, match="ships no QP solver"):
         c_step.write_controller(load_system(path), tmp_path / "out")
+
+
+PROJECTION_CASES = [("arm", level, d) for level in ("velocity", "acceleration") for d in ("discrete", "euler")] + \
+    [("circle", "velocity", d) for d in ("discrete", "euler")]
+
+
+@needs_cc
+@pytest.mark.filterwarnings("ignore:safety layer. the acceleration cascade's slack ran away")
+@pytest.mark.parametrize("system, level, discretisation", PROJECTION_CASES, ids=["-".join(c) for c in PROJECTION_CASES])
+def test_projection_rows_in_c_are_the_layers_qp_data(system, level, discretisation):
+    """NAME_projection_rows writes the box, the rows and the verdict that the layer's numpy path computes
+    (``SafetyLayer._projection_data`` into a ``ProjectionQP``), at the layer's decay rate and a slower one: bands,
+    x and p on the arm, driven into conflict by the obstacle (so that the map's command misses the QP's rows at
+    both levels), and a held equality on the circle, started off it."""
+    import roscom_opt as ro
+    from conftest import ARM_P0, ARM_Q0, CONFLICT_DX, arm_set, circle_set, conflict_obstacle
+    from roscom_opt.qp import ProjectionQP
+    if system == "circle":
+        m, q, x, dx, p = circle_set().tighten(0.99, "cvar"), np.array([1.03, 0.1]), None, None, None
+    else:
+        m, q, p = arm_set().tighten(0.99, "cvar"), ARM_Q0.copy(), ARM_P0
+        x, dx = conflict_obstacle(q), CONFLICT_DX
+    layer = ro.SafetyLayer(m, 0.01, level=level, discretisation=discretisation, mode="qp", compiled=True,
+                           velocity_limit=1.0, acceleration_limit=10.0)
+    assert layer._c is not None
+    dq = np.zeros(m.nq)
+    layer.reset(q, dq, x, p, dx)
+    qp = layer._qp
+    mine = ProjectionQP(qp.n, qp.n_eq, qp.n_in, "daqp", qp.tolerance)
+    A, lower, upper = (np.full_like(b, np.nan) for b in qp.buffers)
+    exact = discretisation == "discrete"  # the same operations in the same order; the Euler rows add up J u
+    rng = np.random.default_rng(4)
+    verdicts = []
+    for _ in range(100):
+        u = layer.command(rng.uniform(-1, 1, layer.action_dim), q, dq, x, dx, p)
+        u_ref = layer._command.copy()  # the step's command, before the projection
+        for gamma in (layer.K_c, 0.5):
+            layer.qp_gamma = gamma
+            code = layer._c.projection_rows(gamma, qp.tolerance, u_ref.ctypes.data, A.ctypes.data,
+                                            lower.ctypes.data, upper.ctypes.data)
+            stands = mine.fill(u_ref, *layer._projection_data(u_ref))
+            assert code == int(stands)
+            for ours, theirs in ((lower, mine.buffers[1]), (upper, mine.buffers[2])):
+                np.testing.assert_allclose(ours, theirs, rtol=0 if exact else 1e-12, atol=0 if exact else 1e-12)
+            if not stands:
+                np.testing.assert_allclose(A, mine.buffers[0], rtol=1e-15, atol=0)
+            verdicts.append(code)
+        layer.qp_gamma = layer.K_c
+        q, dq = integrate(level, q, dq, u, 0.01)
+        if dx is not None:
+            x = x + 0.01 * dx
+    assert 0 < sum(verdicts) < len(verdicts)
+    assert layer._c.projection_rows(-1.0, qp.tolerance, u_ref.ctypes.data, A.ctypes.data, lower.ctypes.data,
+                                    upper.ctypes.data) == c_step.ERR_PARAMETER
 
 
 def test_every_function_and_return_code_is_documented(tmp_path):

@@ -37,6 +37,9 @@
 
 /* Rows that carry a slack variable, in slack order. */
 static const int slack_rows[@NAME@_DIM_(NS)] = {@SLACK_ROWS@};
+/* The rows in QP mode's order: held equalities (no slack) first, then the slack rows. */
+#define N_HELD @N_HELD@
+static const int projection_order[@NAME@_DIM_(NR)] = {@PROJECTION_ORDER@};
 
 @GLUE@
 
@@ -612,6 +615,71 @@ int @NAME@_step(workspace* ws, const double* alpha, const double* q, const doubl
   if (!ws) return @NAME@_ERR_NULL_ARGUMENT;
   carry(ws, 1);
   return settled(ws, step(ws, alpha, q, dq, x, dx, p, u));
+}
+
+int @NAME@_projection_rows(const workspace* ws, double gamma, double tolerance, const double* u_ref,
+                           double* A, double* lower, double* upper) {
+  const double* out;
+  const double dt = ws ? ws->params.dt : 0.0;
+  /* d's coefficient in each row: the sampled prediction moves by dt (velocity) or dt^2 / 2 (a zero-order
+   * hold of the acceleration) times J_q d; the Euler map's next-velocity rows by dt. */
+  const double scale = ACCELERATION ? (DISCRETE ? 0.5 * (dt * dt) : dt) : 1.0;
+  int i, j, k, stands = 1;
+  if (!ws || !u_ref || !A || !lower || !upper) return @NAME@_ERR_NULL_ARGUMENT;
+  if (!ws->ready) return @NAME@_ERR_NOT_INITIALISED;
+  if (!(gamma > 0.0) || !(tolerance > 0.0)) return @NAME@_ERR_PARAMETER;
+  out = ws->out;
+  for (i = 0; i < NQ; ++i) {
+    const double v = ws->params.velocity_limit[i];
+    double lo = -v, hi = v;
+    if (ACCELERATION) {
+      const double a = ws->params.acceleration_limit[i], dq = ws->dq[i];
+      if (DISCRETE) { /* the velocity rows' bound (discrete.VelocityRows) */
+        const double rate = fmin(ws->params.K_v, 1.0 / dt);
+        lo = fmax(-a, -rate * (v + dq));
+        hi = fmin(a, rate * (v - dq));
+      } else {
+        lo = fmax(-a, (-v - dq) / dt);
+        hi = fmin(a, (v - dq) / dt);
+      }
+    }
+    lower[i] = lo - u_ref[i];
+    upper[i] = hi - u_ref[i];
+  }
+  for (k = 0; k < NR; ++k) {
+    const int row = projection_order[k];
+    double room;
+#if DISCRETE
+    /* The sampled bound: e(q+) ~ e_next + scale J d <= (1 - gamma dt) e, clipped at 0 under a zero-order
+     * hold (the map's own bound, met to BOX_TOLERANCE where the box left room); a held row keeps the
+     * map's prediction (at the velocity level its target is on the same decay). */
+    const double decay = 1.0 - gamma * dt;
+    if (ACCELERATION)
+      room = k < N_HELD ? 0.0 : fmax(out[OUT_G_ROWS + row] * decay, 0.0) + (BOX_TOLERANCE - out[OUT_E_NEXT + row]);
+    else
+      room = (out[OUT_G_ROWS + row] * decay - out[OUT_E_NEXT + row]) / dt;
+#else
+    /* The Euler map's rows: J_q u + J_x dx <= -gamma g, on the next velocity at the acceleration level. */
+    const double* J = out + OUT_J_Q + row; /* J_q[row, j] at J[j * NR] */
+    double Ju = 0.0;
+    room = -gamma * out[OUT_G_ROWS + row] - out[OUT_J_X_DX + row];
+    if (ACCELERATION) {
+      double Jdq = 0.0;
+      for (j = 0; j < NQ; ++j) Jdq += J[j * NR] * ws->dq[j];
+      room -= Jdq;
+    }
+    for (j = 0; j < NQ; ++j) Ju += J[j * NR] * u_ref[j];
+    room -= scale * Ju;
+#endif
+    upper[NQ + k] = room;
+    lower[NQ + k] = k < N_HELD ? room : -INFINITY;
+  }
+  for (i = 0; i < NQ + NR; ++i) /* NaN fails both tests: a solver sees it */
+    if (!(lower[i] <= tolerance) || !(upper[i] >= -tolerance)) stands = 0;
+  if (stands) return 1;
+  for (k = 0; k < NR; ++k)
+    for (j = 0; j < NQ; ++j) A[k * NQ + j] = scale * out[OUT_J_Q + j * NR + projection_order[k]];
+  return 0;
 }
 
 unsigned long @NAME@_workspace_size(void) { return (unsigned long)sizeof(workspace); }

@@ -21,7 +21,8 @@
  * their size is 0); NULL for one it has keeps the value of the previous call (zeros after
  * init), except q, and dq at the acceleration level, which are required.
  *
- * Null-space mode only: the QP projection (SafetyLayer(mode="qp")) stays in Python.
+ * QP mode (SafetyLayer(mode="qp")): the solver is the caller's; @NAME@_projection_rows writes its
+ * data after a step and says whether the step's command stands as it is.
  */
 #ifndef @UNAME@_CONTROLLER_H
 #define @UNAME@_CONTROLLER_H
@@ -259,6 +260,22 @@ int @NAME@_step(@NAME@_workspace* ws, const double* alpha, const double* q, cons
  * state finds no point of the set (the set is empty there) are refused with @UNAME@_ERR_INFEASIBLE
  * and the old ones kept. Returns 0 or a negative @UNAME@_ERR_*. */
 int @NAME@_set_offsets(@NAME@_workspace* ws, const double* r);
+
+/* QP mode's data after a step: the tightened rows linearised at the step's sampled prediction, as
+ * bounds on the change d = u - u_ref of the step's command u_ref (@UNAME@_NQ values, what the step
+ * wrote into u), for the projection  min |d|^2  s.t.  lower <= [I; A] d <= upper:
+ *   lower, upper: @UNAME@_NQ + @UNAME@_N_ROWS values each: the box first (the velocity limits at the
+ *     velocity level; at the acceleration level the acceleration limits and the velocity rows'
+ *     bound), then the rows, held equalities first (lower = upper), then the slack rows in their
+ *     order (lower = -INFINITY);
+ *   A: out, @UNAME@_N_ROWS x @UNAME@_NQ, row-major, in the order of those rows; written only where
+ *     the function returns 0.
+ * gamma (> 0) is the rows' decay rate, tolerance (> 0) how far d = 0 may miss a bound and stand.
+ * Returns 1 where d = 0 meets every bound to tolerance (u_ref is its own projection: no solve), 0
+ * where a QP must move u_ref, or @UNAME@_ERR_NULL_ARGUMENT, @UNAME@_ERR_NOT_INITIALISED,
+ * @UNAME@_ERR_PARAMETER (gamma or tolerance). The workspace is not changed. */
+int @NAME@_projection_rows(const @NAME@_workspace* ws, double gamma, double tolerance, const double* u_ref,
+                           double* A, double* lower, double* upper);
 
 /* sizeof(@NAME@_workspace), for bindings that allocate it themselves. */
 unsigned long @NAME@_workspace_size(void);
