@@ -46,7 +46,9 @@ _INPUTS = {"q": "ws->q", "s": "ws->s", "x": "ws->x", "p": "ws->p", "r": "ws->r",
 WARN_BASIS_RESET, WARN_RANK_DEFICIENT, WARN_BOX_BINDING, WARN_CASCADE_RESTART, WARN_START_OUTSIDE = 1, 2, 4, 8, 16
 WARN_ACTION_CLIPPED, WARN_TRACKING_CAPPED, WARN_INFEASIBLE, WARN_PLANT_MISMATCH = 32, 64, 128, 256
 ERR_NULL_ARGUMENT, ERR_NOT_INITIALISED, ERR_NONFINITE_INPUT, ERR_NONFINITE_OUTPUT, ERR_BASIS, ERR_EVALUATION, \
-    ERR_PARAMETER, ERR_ACTION_RANGE, ERR_INFEASIBLE = -1, -2, -3, -4, -5, -6, -7, -8, -9
+    ERR_PARAMETER, ERR_ACTION_RANGE, ERR_INFEASIBLE, ERR_QP_INFEASIBLE, ERR_QP_ITERATIONS = \
+    -1, -2, -3, -4, -5, -6, -7, -8, -9, -10, -11
+PROJECTED = 1  # NAME_projection_rows, NAME_project: a QP must move, or moved, the command
 ARGUMENTS = {1: "alpha", 2: "q", 3: "dq", 4: "x", 5: "dx", 6: "p", 7: "u", 8: "r", 9: "workspace", 10: "params"}
 PARAMETERS = {1: "dt", 2: "K_c", 3: "K_v", 4: "velocity_limit", 5: "acceleration_limit", 6: "action_scale",
               7: "offsets", 8: "tracking", 9: "actuator", 10: "mismatch_tolerance/mismatch_steps"}
@@ -285,8 +287,8 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
         raise InvalidParameterError(f"{path}: `layer_options` has no 'dt' (the control period the map is built for)")
     if system.layer_options.get("mode", "nullspace") != "nullspace":
         raise InvalidParameterError(f"{path}: layer_options mode={system.layer_options['mode']!r}: the C controller is "
-                                    "the null-space map and ships no QP solver: generate it in null-space mode and "
-                                    "solve the projection from NAME_projection_rows' data with your own")
+                                    "generated in null-space mode: leave `mode` out and call NAME_project(&ws, gamma, "
+                                    "tolerance, u) after NAME_step for QP mode (docs/c_api.md)")
     name = check_name(name)
     layer = system.layer(compiled=False)  # checks every option, names a bad level or limit
     layer.reset(system.q0, system.dq0, system.x0, system.p0, system.dx0)  # the tracking cap at the start
@@ -359,6 +361,8 @@ class CompiledStep:
         self._projection_rows = getattr(lib, f"{prefix}_projection_rows")
         self._projection_rows.argtypes = [vp, ctypes.c_double, ctypes.c_double, vp, vp, vp, vp]
         self._projection_rows.restype = c_int
+        self._project = getattr(lib, f"{prefix}_project")
+        self._project.argtypes, self._project.restype = [vp, ctypes.c_double, ctypes.c_double, vp], c_int
         self._init = getattr(lib, f"{prefix}_init_params")
         self._init.argtypes, self._init.restype = [vp] * 6, c_int
         size = getattr(lib, f"{prefix}_workspace_size")
@@ -426,8 +430,14 @@ class CompiledStep:
         return self._step(self.address, alpha, q, dq, x, dx, p, u)
 
     def projection_rows(self, gamma: float, tolerance: float, u_ref, A, lower, upper) -> int:
-        """QP mode's data after a step (``NAME_projection_rows``): 1 where ``u_ref`` stands, 0 where a QP must move it."""
+        """QP mode's data after a step (``NAME_projection_rows``): 0 where ``u_ref`` stands, PROJECTED where a QP
+        must move it."""
         return self._projection_rows(self.address, gamma, tolerance, u_ref, A, lower, upper)
+
+    def project(self, gamma: float, tolerance: float, u) -> int:
+        """QP mode after a step (``NAME_project``): the command at ``u`` projected in place; 0 where it stands,
+        PROJECTED where it moved, ERR_QP_INFEASIBLE or ERR_QP_ITERATIONS where the solve failed (nothing moved)."""
+        return self._project(self.address, gamma, tolerance, u)
 
     @property
     def memory(self) -> np.ndarray:

@@ -45,6 +45,8 @@ NONFINITE_WHY = (": a row or its gradient is undefined or overflows there (refus
                  "is as it was)")
 BOX_TOLERANCE = 1e-9  # a predicted excess past this is the box binding (templates/controller.c)
 INFEASIBLE_STEPS = 10  # rank-deficient steps missing their targets in a row: the set is empty here
+# NAME_project's failures, named as ProjectionQP names DAQP's.
+_C_QP_FAILURES = {c_step.ERR_QP_INFEASIBLE: "primal infeasible", c_step.ERR_QP_ITERATIONS: "iteration limit"}
 TRACKING_CAP_SHARE = 0.5  # the default tracking cap: this share of the set's depth (roscom_opt.tracking)
 # A plant that the declared model (exact integrator and actuator) explains misses its predicted
 # configuration by round-off; one that departs from it by more than this, on this many steps in a row, is reported.
@@ -119,11 +121,13 @@ class SafetyLayer:
         ``mismatch_tolerance`` on ``mismatch_steps`` consecutive steps is not the declared one: the layer
         warns :class:`~roscom_opt.errors.PlantMismatchWarning` once per episode and counts the steps in
         ``diagnostics["plant_mismatches"]`` (discrete map only).
-    qp_solver, qp_gamma, qp_fallback: QP mode backend, inequality decay rate, and what a failed
-        solve returns: the null-space command, a stop, or a :class:`QPSolverError`. The default
-        backend is DAQP (persistent, warm-started): on the 7-joint arm's QPs it was 5.2x faster
-        than persistent OSQP at 1e-9 and more accurate (``BENCHMARKS.md``); ``"osqp"``, the
-        design card's choice, and any qpsolvers backend remain available.
+    qp_solver, qp_gamma, qp_fallback, qp_tolerance: QP mode backend, inequality decay rate, what a failed
+        solve returns (the null-space command, a stop, or a :class:`QPSolverError`), and how far a
+        bound may be missed. ``"auto"``: ``"compiled"`` where the step is compiled, the step's own dual
+        active-set solver in C (``NAME_project``: no Python between the step and its projection), else
+        ``"daqp"``, a persistent, warm-started DAQP workspace (on the 7-joint arm's QPs 5.2x faster than
+        persistent OSQP at 1e-9 and more accurate, ``BENCHMARKS.md``); ``"osqp"``, the design card's
+        choice, and any qpsolvers backend remain available.
 
     A call that raises leaves the layer exactly as it was (state, slack, basis, cascade memory, tracking
     estimate, counters): the next step runs as if the failed one had not been made.
@@ -131,7 +135,7 @@ class SafetyLayer:
 
     def __init__(self, manifold: ConstraintManifold, dt: float, level: str = "velocity", mode: str = "nullspace",
                  K_c: float = 10.0, K_v: float = 20.0, velocity_limit=None, acceleration_limit=None,
-                 action_scale=None, compiled="auto", qp_solver: str = "daqp", qp_gamma: float | None = None,
+                 action_scale=None, compiled="auto", qp_solver: str = "auto", qp_gamma: float | None = None,
                  qp_fallback: str = "nullspace", qp_tolerance: float = 1e-9, discretisation: str = "discrete",
                  tracking_margin: bool | None = None, tracking_cap=None, strict_actions: bool = False,
                  strict: bool = False, actuator: Actuator | None = None,
@@ -144,7 +148,8 @@ class SafetyLayer:
                                      ("discretisation", discretisation, DISCRETISATIONS)):
             if value not in allowed:
                 raise InvalidParameterError(f"{name} must be one of {allowed}, got {shown(value)}")
-        for name, value in (("dt", dt), ("K_c", K_c), ("K_v", K_v), ("qp_gamma", K_c if qp_gamma is None else qp_gamma)):
+        for name, value in (("dt", dt), ("K_c", K_c), ("K_v", K_v), ("qp_gamma", K_c if qp_gamma is None else qp_gamma),
+                            ("qp_tolerance", qp_tolerance)):
             if not np.isfinite(value) or value <= 0:
                 raise InvalidParameterError(f"{name} must be finite and > 0, got {shown(value)}")
         self.manifold, self.level, self.mode = manifold, level, mode
@@ -210,17 +215,24 @@ class SafetyLayer:
             self._bind_compiled_step()
         self.qp_fallback = qp_fallback
         self.qp_gamma = float(K_c if qp_gamma is None else qp_gamma)
-        self._qp = None
+        self.qp_tolerance = float(qp_tolerance)
+        self.qp_solver = None
+        self._qp = None  # a Python solver (ProjectionQP); None in null-space mode and for the compiled one
         if mode == "qp":
-            eq = np.array([not r.has_slack for r in m.rows])
-            self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
-            self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, qp_solver, qp_tolerance)
-            self._qp_room = np.empty(m.n_rows)
-            if not self._eq_rows.size:  # all rows inequalities, in order: a slice takes them without a copy
-                self._in_rows = slice(None)
+            self.qp_solver = ("compiled" if self._c is not None else "daqp") if qp_solver == "auto" else qp_solver
+            if self.qp_solver == "compiled" and self._c is None:
+                raise InvalidParameterError("qp_solver='compiled' is the compiled step's own solver, and this layer "
+                                            "runs interpreted (compiled=False, or no C compiler): use 'auto' or 'daqp'")
             self._qp_checkpoint = c_step.Checkpoint(self._c) if self._c is not None else None
-            # The compiled step writes the QP's data straight into its buffers (NAME_projection_rows).
-            self._qp_pointers = tuple(b.ctypes.data for b in self._qp.buffers)
+            if self.qp_solver != "compiled":
+                eq = np.array([not r.has_slack for r in m.rows])
+                self._eq_rows, self._in_rows = np.flatnonzero(eq), np.flatnonzero(~eq)
+                self._qp = ProjectionQP(m.nq, self._eq_rows.size, self._in_rows.size, self.qp_solver, qp_tolerance)
+                self._qp_room = np.empty(m.n_rows)
+                if not self._eq_rows.size:  # all rows inequalities, in order: a slice takes them without a copy
+                    self._in_rows = slice(None)
+                # The compiled step writes the QP's data straight into its buffers (NAME_projection_rows).
+                self._qp_pointers = tuple(b.ctypes.data for b in self._qp.buffers)
         self._offsets_version = m.offsets_version
         self._ready = False
 
@@ -659,7 +671,7 @@ class SafetyLayer:
             self._new_offsets()
         ptr = self._pointers
         # QP mode projects after the step: a projection that raises puts the workspace back as it was.
-        snapshot = self._snapshot(self._qp_checkpoint) if self._qp is not None else None
+        snapshot = self._snapshot(self._qp_checkpoint) if self.qp_solver is not None else None
         code = self._c.step(ptr["alpha"], *self._state_pointers(q, dq, x, dx, p), ptr["command"])
         if code:
             if code < 0:
@@ -671,14 +683,24 @@ class SafetyLayer:
             if code & c_step.WARN_PLANT_MISMATCH and not self._mismatch_warned:
                 self._warn_mismatch(float(np.abs(self._c.outputs["state_innovation"]).max()),
                                     int(self._c.view("mismatch_run", ctypes.c_long)[0]))
-        if self._qp is None:
+        if self.qp_solver is None:
             return self._command.copy()
+        if self._qp is None:  # the step's own solver: the command projected in C, and the prediction moved with it
+            try:
+                return self._project_in_c()
+            except BaseException:
+                self._restore(snapshot)
+                raise
         u_ref = self._command.copy()
         try:
             command = self._project_compiled(u_ref)
         except BaseException:
             self._restore(snapshot)
             raise
+        return self._follow(command, u_ref)
+
+    def _follow(self, command: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        """``command``, after the compiled step's prediction and cascade memory follow it from ``u_ref``."""
         if command is u_ref:  # the reference stands: nothing the step predicted moves
             return command
         # The projection moved the command; the rows the step predicted move with it, to first order.
@@ -868,10 +890,22 @@ class SafetyLayer:
         code = self._c.projection_rows(self.qp_gamma, qp.tolerance, self._pointers["command"], *self._qp_pointers)
         if code < 0:
             raise StateError(f"the compiled step refused QP mode's rows (code {code})")
-        if code:  # the reference stands: its own projection, exact, and no solver call
+        if code == 0:  # the reference stands: its own projection, exact, and no solver call
             self._diagnostics["qp_status"] = REFERENCE_FEASIBLE
             return u_ref
         return self._settle(qp.solve_filled(u_ref), u_ref)
+
+    def _project_in_c(self) -> np.ndarray:
+        """QP mode on the compiled step's own solver (``NAME_project``)."""
+        code = self._c.project(self.qp_gamma, self.qp_tolerance, self._pointers["command"])
+        if code >= 0:
+            self._diagnostics["qp_status"] = "solved" if code == c_step.PROJECTED else REFERENCE_FEASIBLE
+            return self._command.copy()
+        if code not in _C_QP_FAILURES:
+            raise StateError(f"the compiled QP projection failed with code {code} at q={shown(self._q)}")
+        self._diagnostics["qp_status"] = _C_QP_FAILURES[code]
+        u_ref = self._command.copy()
+        return self._follow(self._fall_back(_C_QP_FAILURES[code], u_ref), u_ref)
 
     def _settle(self, result, u_ref: np.ndarray) -> np.ndarray:
         """The projection's command, or the fallback's where it failed."""
@@ -880,9 +914,13 @@ class SafetyLayer:
             return u_ref
         if result.success:
             return result.u.copy()
+        return self._fall_back(result.status, u_ref)
+
+    def _fall_back(self, status: str, u_ref: np.ndarray) -> np.ndarray:
+        """A failed projection's command, as ``qp_fallback`` says: ``u_ref``, a stop, or an error."""
         self._diagnostics["qp_fallbacks"] += 1
         if self.qp_fallback == "raise":
-            raise QPSolverError(f"QP projection failed: {result.status}")
+            raise QPSolverError(f"QP projection failed: {status}")
         if self.qp_fallback == "stop":
             if self.level == "velocity":
                 return np.zeros(self.nq)

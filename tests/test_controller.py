@@ -47,12 +47,13 @@ def _make(folder, target="controller"):
 
 @needs_cc
 @pytest.mark.parametrize("case, steps", [("velocity", HARNESS_STEPS), ("acceleration", HARNESS_STEPS),
-                                         ("air_hockey", 20_000)])
+                                         ("air_hockey", 20_000), ("air_hockey_qp", 20_000)])
 def test_the_c_harness_runs_the_python_layer_for_1e5_steps(tmp_path, case, steps):
     """main.c (the shipped example, built -Wall -Wextra -Werror) against SafetyLayer, same start, same actions:
     the 3-link arm at both levels, and the air-hockey arm's 16 rows with the puck as x and the table as p
-    (the compact form), for fewer steps."""
-    if case == "air_hockey":
+    (the compact form), for fewer steps, also in QP mode (``main.c --qp``: NAME_project after each step)."""
+    qp = case.endswith("_qp")
+    if case.startswith("air_hockey"):
         folder = tmp_path / "hockey"
         assert main(["codegen", str(HOCKEY), "--controller", str(folder), "--name", "hockey"]) == 0
         system = load_system(HOCKEY)
@@ -61,13 +62,17 @@ def test_the_c_harness_runs_the_python_layer_for_1e5_steps(tmp_path, case, steps
         system = load_system(_system_file(tmp_path, case))
     level = system.level
     binary = _make(folder)
-    layer = system.layer()
+    layer = system.layer(mode="qp") if qp else system.layer()
     rng = np.random.default_rng(3)
     actions = rng.uniform(-1, 1, (ACTIONS, layer.action_dim))
     actions.tofile(folder / "actions.bin")
     run = subprocess.run([str(binary), "--steps", str(steps), "--actions", "actions.bin", "--commands",
-                          "commands.bin"], cwd=folder, capture_output=True, text=True, check=True)
+                          "commands.bin", *(["--qp"] if qp else [])], cwd=folder, capture_output=True, text=True,
+                         check=True)
     assert f"{steps} steps" in run.stdout
+    if qp:
+        projected = int(re.search(r"QP mode: (\d+) commands projected", run.stdout).group(1))
+        assert projected > 100  # the boundary policy's random actions: the QP acts on many steps
     from_c = np.fromfile(folder / "commands.bin").reshape(steps, layer.nq)
 
     q, dq, x = system.q0.copy(), system.dq0.copy(), system.x0.copy()
@@ -87,9 +92,10 @@ def test_the_c_harness_runs_the_python_layer_for_1e5_steps(tmp_path, case, steps
 def test_the_controller_is_clean_under_address_and_undefined_behaviour_sanitizers(tmp_path):
     for level in ("velocity", "acceleration"):
         binary = _make(_controller(tmp_path, level), "controller-sanitize")
-        run = subprocess.run([str(binary), "--steps", "20000"], capture_output=True, text=True)
-        assert run.returncode == 0, run.stderr
-        assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr
+        for qp in ([], ["--qp"]):
+            run = subprocess.run([str(binary), "--steps", "20000", *qp], capture_output=True, text=True)
+            assert run.returncode == 0, run.stderr
+            assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr
 
 
 @needs_cc
@@ -212,7 +218,7 @@ def test_a_name_that_is_not_a_c_identifier_is_refused(tmp_path, capsys, name):
 def test_qp_mode_is_refused_with_the_reason(tmp_path):
     path = tmp_path / "qp.py"
     path.write_text(ARM.read_text() + '\nlayer_options = {"dt": 0.01, "mode": "qp"}\n')
-    with pytest.raises(InvalidParameterError, match="ships no QP solver"):
+    with pytest.raises(InvalidParameterError, match="call NAME_project"):
         c_step.write_controller(load_system(path), tmp_path / "out")
 
 
@@ -237,7 +243,7 @@ def test_projection_rows_in_c_are_the_layers_qp_data(system, level, discretisati
         m, q, p = arm_set().tighten(0.99, "cvar"), ARM_Q0.copy(), ARM_P0
         x, dx = conflict_obstacle(q), CONFLICT_DX
     layer = ro.SafetyLayer(m, 0.01, level=level, discretisation=discretisation, mode="qp", compiled=True,
-                           velocity_limit=1.0, acceleration_limit=10.0)
+                           qp_solver="daqp", velocity_limit=1.0, acceleration_limit=10.0)
     assert layer._c is not None
     dq = np.zeros(m.nq)
     layer.reset(q, dq, x, p, dx)
@@ -255,7 +261,7 @@ def test_projection_rows_in_c_are_the_layers_qp_data(system, level, discretisati
             code = layer._c.projection_rows(gamma, qp.tolerance, u_ref.ctypes.data, A.ctypes.data,
                                             lower.ctypes.data, upper.ctypes.data)
             stands = mine.fill(u_ref, *layer._projection_data(u_ref))
-            assert code == int(stands)
+            assert code == (0 if stands else c_step.PROJECTED)
             for ours, theirs in ((lower, mine.buffers[1]), (upper, mine.buffers[2])):
                 np.testing.assert_allclose(ours, theirs, rtol=0 if exact else 1e-12, atol=0 if exact else 1e-12)
             if not stands:
@@ -265,9 +271,84 @@ def test_projection_rows_in_c_are_the_layers_qp_data(system, level, discretisati
         q, dq = integrate(level, q, dq, u, 0.01)
         if dx is not None:
             x = x + 0.01 * dx
-    assert 0 < sum(verdicts) < len(verdicts)
+    assert 0 < sum(verdicts) < len(verdicts) * c_step.PROJECTED
     assert layer._c.projection_rows(-1.0, qp.tolerance, u_ref.ctypes.data, A.ctypes.data, lower.ctypes.data,
                                     upper.ctypes.data) == c_step.ERR_PARAMETER
+
+
+def _half_planes_arm(n_planes: int, seed: int = 0):
+    """The 3-link arm among ``n_planes`` half-planes on its elbow, mid-link and tip points (each plane twice, so that
+    active normals depend on each other), and a held equality on the last joint: many rows, few joints."""
+    import casadi as ca
+
+    import roscom_opt as ro
+    from conftest import ARM_Q0
+    q = ca.SX.sym("q", 3)
+    angles = ca.cumsum(q)
+    links = [ca.vertcat(0.5 * ca.cos(angles[i]), 0.5 * ca.sin(angles[i])) for i in range(3)]
+    points = [links[0], links[0] + links[1], links[0] + links[1] + links[2]]
+    point_at = ca.Function("points", [q], points)
+    rng = np.random.default_rng(seed)
+    cs = ro.ConstraintSet(q)
+    for i in range(n_planes):
+        k = i % 3
+        w = rng.normal(size=2)
+        w /= np.linalg.norm(w)
+        b = float(w @ np.array(point_at(ARM_Q0)[k]).ravel()) + rng.uniform(0.02, 0.2)
+        for copy in ("a", "b"):
+            cs.add_inequality(f"plane{i}{copy}", ca.dot(ca.DM(w), points[k]) - b)
+    cs.add_equality("wrist", q[2] - ARM_Q0[2])
+    return cs.tighten(0.99, "none")
+
+
+@needs_cc
+@pytest.mark.filterwarnings("ignore:safety layer. the acceleration cascade's slack ran away")
+@pytest.mark.parametrize("scene, level", [("planes", "velocity"), ("conflict", "velocity"), ("conflict", "acceleration")])
+def test_the_compiled_projection_is_daqps_and_meets_the_kkt_conditions(scene, level):
+    """NAME_project (qp_solver="compiled") against DAQP on the same steps: a layer of each, on the same carried state
+    every step, command the same to 1e-9, their predictions follow the projection alike, and the C solution is the
+    projection by its KKT certificate (``qp.kkt_residual``). Scenes: 12 half-planes, each twice (dependent active
+    normals), and a held row; the 3-link arm's bands and inequalities with the obstacle driven at its elbow (at the
+    acceleration level the map meets the QP's rows wherever the box leaves room, so only a conflict projects)."""
+    import roscom_opt as ro
+    from conftest import ARM_P0, ARM_Q0, CONFLICT_DX, arm_set, conflict_obstacle
+    from roscom_opt.qp import kkt_residual
+    q, dq = ARM_Q0.copy(), np.zeros(3)
+    if scene == "planes":
+        m, x, dx, p = _half_planes_arm(12), None, None, None
+    else:
+        m, x, dx, p = arm_set().tighten(0.99, "cvar"), conflict_obstacle(q), CONFLICT_DX, ARM_P0
+    kw = dict(level=level, mode="qp", compiled=True, velocity_limit=1.0, acceleration_limit=10.0, qp_gamma=0.5)
+    ours, daqp = ro.SafetyLayer(m, 0.01, **kw), ro.SafetyLayer(m, 0.01, qp_solver="daqp", **kw)
+    assert ours.qp_solver == "compiled" and daqp.qp_solver == "daqp"
+    for layer in (ours, daqp):
+        layer.reset(q, dq, x, p, dx)
+    rng = np.random.default_rng(3)
+    solved = infeasible = 0
+    for _ in range(150):
+        daqp._c._carried[:] = ours._c._carried  # the same state, slack, basis and prediction
+        alpha = rng.uniform(-1, 1, ours.action_dim)
+        u = ours.command(alpha, q, dq, x, dx, p)
+        v = daqp.command(alpha, q, dq, x, dx, p)
+        status = ours.diagnostics["qp_status"]
+        assert status == daqp.diagnostics["qp_status"] or "infeasible" in status and "infeasible" in \
+            daqp.diagnostics["qp_status"]  # DAQP may find it so at its set-up
+        infeasible += "infeasible" in status
+        np.testing.assert_allclose(u, v, rtol=0, atol=1e-9)
+        for name in ("_c_predicted", "_c_q_predicted", "_psi_prev"):
+            np.testing.assert_allclose(getattr(ours, name), getattr(daqp, name), rtol=0, atol=1e-12, err_msg=name)
+        if ours.diagnostics["qp_status"] == "solved":
+            solved += 1
+            u_ref = daqp._command.copy()  # the step's own command
+            A_eq, c_eq, A_in, c_in, lo, hi = daqp._projection_data(u_ref)
+            if A_eq is None:
+                A_eq, c_eq = np.zeros((0, m.nq)), np.zeros(0)
+            assert kkt_residual(u, u_ref, A_eq, c_eq + A_eq @ u_ref, A_in, c_in + A_in @ u_ref, lo, hi) < 1e-8
+        q, dq = integrate(level, q, dq, u, 0.01)
+        if dx is not None:
+            x = x + 0.01 * dx
+    assert solved >= (10 if level == "velocity" else 1)  # the conflict at the acceleration level: mostly empty
+    assert infeasible == 0 if scene == "planes" else infeasible > 0
 
 
 def test_every_function_and_return_code_is_documented(tmp_path):

@@ -676,10 +676,183 @@ int @NAME@_projection_rows(const workspace* ws, double gamma, double tolerance, 
   }
   for (i = 0; i < NQ + NR; ++i) /* NaN fails both tests: a solver sees it */
     if (!(lower[i] <= tolerance) || !(upper[i] >= -tolerance)) stands = 0;
-  if (stands) return 1;
+  if (stands) return @NAME@_OK;
   for (k = 0; k < NR; ++k)
     for (j = 0; j < NQ; ++j) A[k * NQ + j] = scale * out[OUT_J_Q + j * NR + projection_order[k]];
-  return 0;
+  return @NAME@_PROJECTED;
+}
+
+/* ---- the projection: a dual active-set method for min |d|^2 s.t. lower <= [I; A] d <= upper ----------
+ * Goldfarb and Idnani's method with the Hessian I: from the unconstrained minimum d = 0 it adds the most
+ * violated bound, stepping along the part of its normal orthogonal to the active normals N (so the active
+ * bounds stay met) and dropping an active bound whose multiplier would turn negative. Every iterate is
+ * the projection onto its active set, so it ends at the exact projection, or proves the bounds empty
+ * where the new normal depends on active ones whose multipliers cannot give way. The active normals'
+ * Gram matrix N^T N is factored afresh when the set changes: at most NQ normals, a few changes a step. */
+#define QP_ITERATIONS (4 * (NQ + NR) + 50)
+#define QP_DEPENDENT 1e-12 /* |z|^2 below this share of |n|^2: the normal lies in the active normals' span */
+
+/* Row i of [I; A] times v. */
+static double qp_dot(const workspace* ws, int i, const double* v) {
+  const double* a = ws->qp_A + (i - NQ) * NQ;
+  double sum = 0.0;
+  int j;
+  if (i < NQ) return v[i];
+  for (j = 0; j < NQ; ++j) sum += a[j] * v[j];
+  return sum;
+}
+
+/* v += t times row i of [I; A]. */
+static void qp_axpy(const workspace* ws, int i, double t, double* v) {
+  const double* a = ws->qp_A + (i - NQ) * NQ;
+  int j;
+  if (i < NQ) {
+    v[i] += t;
+    return;
+  }
+  for (j = 0; j < NQ; ++j) v[j] += t * a[j];
+}
+
+/* The active bound a's row and the sign of its normal. */
+static int qp_row(int a) { return (a > 0 ? a : -a) - 1; }
+static double qp_sign(int a) { return a > 0 ? 1.0 : -1.0; }
+
+/* The Cholesky factor R (upper, column-major in NQ x NQ) of the k active normals' Gram matrix; 0 where it
+ * has lost rank (cannot happen for normals added by qp_solve, which adds only independent ones). */
+static int qp_factor(workspace* ws, int k) {
+  double* R = ws->qp_R;
+  int a, b, c;
+  for (b = 0; b < k; ++b) {
+    const int rb = qp_row(ws->qp_active[b]);
+    for (a = 0; a <= b; ++a) {
+      const int ra = qp_row(ws->qp_active[a]);
+      double g;
+      if (ra < NQ) g = rb < NQ ? (double)(ra == rb) : ws->qp_A[(rb - NQ) * NQ + ra];
+      else g = qp_dot(ws, rb, ws->qp_A + (ra - NQ) * NQ);
+      g *= qp_sign(ws->qp_active[a]) * qp_sign(ws->qp_active[b]);
+      for (c = 0; c < a; ++c) g -= R[c + a * NQ] * R[c + b * NQ];
+      if (a < b) {
+        R[a + b * NQ] = g / R[a + a * NQ];
+      } else {
+        if (!(g > 0.0)) return 0;
+        R[b + b * NQ] = sqrt(g);
+      }
+    }
+  }
+  return 1;
+}
+
+/* r = (N^T N)^{-1} w in place, by the factor. */
+static void qp_gram_solve(const workspace* ws, int k, double* w) {
+  const double* R = ws->qp_R;
+  int a, c;
+  for (a = 0; a < k; ++a) {
+    for (c = 0; c < a; ++c) w[a] -= R[c + a * NQ] * w[c];
+    w[a] /= R[a + a * NQ];
+  }
+  for (a = k - 1; a >= 0; --a) {
+    for (c = a + 1; c < k; ++c) w[a] -= R[a + c * NQ] * w[c];
+    w[a] /= R[a + a * NQ];
+  }
+}
+
+/* The projection of 0 onto the bounds in ws->qp_A, qp_lower, qp_upper, into ws->qp_d. */
+static int qp_solve(workspace* ws, double tolerance) {
+  double* d = ws->qp_d;
+  double* z = ws->qp_z;
+  double* r = ws->qp_w;
+  double* lambda = ws->qp_lambda;
+  int i, j, k = 0, iterations = 0;
+  for (j = 0; j < NQ; ++j) d[j] = 0.0;
+  for (;;) {
+    int p = 0, drop = -1;
+    double worst = tolerance, lambda_p = 0.0;
+    for (i = 0; i < NQ + NR; ++i) { /* the most violated bound, as a signed row */
+      const double v = qp_dot(ws, i, d);
+      if (v - ws->qp_upper[i] > worst) { worst = v - ws->qp_upper[i]; p = i + 1; }
+      if (ws->qp_lower[i] - v > worst) { worst = ws->qp_lower[i] - v; p = -(i + 1); }
+    }
+    if (!p) return @NAME@_OK;
+    for (;;) {
+      const int row = qp_row(p);
+      const double sign = qp_sign(p);
+      const double violation = sign * qp_dot(ws, row, d) - (p > 0 ? ws->qp_upper[row] : -ws->qp_lower[row]);
+      double norm = 0.0, zz = 0.0, full = INFINITY, partial = INFINITY, t;
+      if (++iterations > QP_ITERATIONS) return @NAME@_ERR_QP_ITERATIONS;
+      /* z: the new normal less its part in the active normals' span; r: that part's coefficients. */
+      for (j = 0; j < NQ; ++j) z[j] = 0.0;
+      qp_axpy(ws, row, sign, z);
+      for (j = 0; j < NQ; ++j) norm += z[j] * z[j];
+      for (i = 0; i < k; ++i) {
+        const int a = ws->qp_active[i];
+        const int ra = qp_row(a);
+        r[i] = qp_sign(a) * (ra < NQ ? z[ra] : qp_dot(ws, ra, z));
+      }
+      qp_gram_solve(ws, k, r);
+      for (i = 0; i < k; ++i) qp_axpy(ws, qp_row(ws->qp_active[i]), -qp_sign(ws->qp_active[i]) * r[i], z);
+      for (j = 0; j < NQ; ++j) zz += z[j] * z[j];
+      if (zz > QP_DEPENDENT * norm) full = violation / zz;
+      for (i = 0; i < k; ++i) /* the largest step that keeps every active multiplier >= 0 */
+        if (r[i] > 0.0 && lambda[i] / r[i] < partial) {
+          partial = lambda[i] / r[i];
+          drop = i;
+        }
+      if (full == INFINITY && partial == INFINITY) return @NAME@_ERR_QP_INFEASIBLE;
+      t = full <= partial ? full : partial;
+      if (full != INFINITY)
+        for (j = 0; j < NQ; ++j) d[j] -= t * z[j];
+      for (i = 0; i < k; ++i) lambda[i] -= t * r[i];
+      lambda_p += t;
+      if (full <= partial) { /* the bound is met: it joins the active set */
+        ws->qp_active[k] = p;
+        lambda[k] = lambda_p;
+        if (!qp_factor(ws, ++k)) return @NAME@_ERR_QP_INFEASIBLE;
+        break;
+      }
+      for (i = drop; i + 1 < k; ++i) { /* the blocking bound leaves the active set */
+        ws->qp_active[i] = ws->qp_active[i + 1];
+        lambda[i] = lambda[i + 1];
+      }
+      qp_factor(ws, --k);
+    }
+  }
+}
+
+int @NAME@_project(workspace* ws, double gamma, double tolerance, double* u) {
+  int code, i, j;
+  if (!ws || !u) return @NAME@_ERR_NULL_ARGUMENT;
+  code = @NAME@_projection_rows(ws, gamma, tolerance, u, ws->qp_A, ws->qp_lower, ws->qp_upper);
+  if (code <= 0) return code;
+  for (i = 0; i < NQ + NR; ++i) { /* the solver starts from d = 0 in the bounds' frame: NaN is refused here */
+    if (isnan(ws->qp_lower[i]) || isnan(ws->qp_upper[i])) return @NAME@_ERR_NONFINITE_OUTPUT;
+  }
+  code = qp_solve(ws, tolerance);
+  if (code < 0) return code;
+  {
+#if DISCRETE
+    const double dt = ws->params.dt;
+    const double ahead = ACCELERATION ? 0.5 * (dt * dt) : dt; /* how far the next sample moves with u */
+#endif
+    double shift[NQ];
+    for (j = 0; j < NQ; ++j) {
+      const double moved = u[j] + ws->qp_d[j];
+      shift[j] = moved - u[j];
+      u[j] = moved;
+    }
+#if DISCRETE
+    /* The rows the step predicted move with the command, to first order. */
+    for (i = 0; i < NR; ++i) {
+      double moved = 0.0;
+      for (j = 0; j < NQ; ++j) moved += ws->out[OUT_J_Q + j * NR + i] * shift[j];
+      ws->predicted_prev[i] += ahead * moved;
+#if CASCADE
+      ws->psi_prev[i] += 0.5 * dt * moved;
+#endif
+    }
+    for (j = 0; j < NQ; ++j) ws->q_predicted_prev[j] += ahead * shift[j];
+#endif
+  }
+  return @NAME@_PROJECTED;
 }
 
 unsigned long @NAME@_workspace_size(void) { return (unsigned long)sizeof(workspace); }

@@ -21,8 +21,8 @@
  * their size is 0); NULL for one it has keeps the value of the previous call (zeros after
  * init), except q, and dq at the acceleration level, which are required.
  *
- * QP mode (SafetyLayer(mode="qp")): the solver is the caller's; @NAME@_projection_rows writes its
- * data after a step and says whether the step's command stands as it is.
+ * QP mode (SafetyLayer(mode="qp")): @NAME@_project after @NAME@_step, or a solver of your own on the data
+ * of @NAME@_projection_rows.
  */
 #ifndef @UNAME@_CONTROLLER_H
 #define @UNAME@_CONTROLLER_H
@@ -93,6 +93,10 @@ extern "C" {
 #define @UNAME@_ERR_INFEASIBLE (-9)     /* @NAME@_set_offsets: no point of the set under the new offsets
                                           was found from the current state (refused, old offsets kept);
                                           @NAME@_step with params.strict: as @UNAME@_WARN_INFEASIBLE */
+#define @UNAME@_ERR_QP_INFEASIBLE (-10) /* @NAME@_project: the box and the linearised rows have no common point
+                                          (u and the workspace untouched: fall back, e.g. to u as it was) */
+#define @UNAME@_ERR_QP_ITERATIONS (-11) /* @NAME@_project: the active-set method did not finish (as above) */
+#define @UNAME@_PROJECTED 1             /* @NAME@_projection_rows, @NAME@_project: the QP must move, or moved, u */
 
 /* diagnostics.bad_argument: which argument a NULL or non-finite error is about. */
 #define @UNAME@_ARG_ALPHA 1
@@ -211,6 +215,11 @@ typedef struct {
   double align_w[@UNAME@_DIM_(@UNAME@_ACTION_DIM * @UNAME@_ACTION_DIM)];
   double align_norms[@UNAME@_DIM_(@UNAME@_ACTION_DIM)];
   int svd_order[@UNAME@_DIM_(@UNAME@_NZ)];
+  /* QP mode (@NAME@_project): the projection's data and the dual active-set's work. */
+  double qp_A[@UNAME@_DIM_(@UNAME@_N_ROWS * @UNAME@_NQ)], qp_lower[@UNAME@_NQ + @UNAME@_N_ROWS];
+  double qp_upper[@UNAME@_NQ + @UNAME@_N_ROWS], qp_d[@UNAME@_NQ], qp_z[@UNAME@_NQ], qp_w[@UNAME@_NQ];
+  double qp_lambda[@UNAME@_NQ], qp_R[@UNAME@_NQ * @UNAME@_NQ];
+  int qp_active[@UNAME@_NQ];                    /* row i of [I; A] as i + 1 (upper bound) or -(i + 1) (lower) */
   const double* arg[@UNAME@_SZ_ARG];
   double* res[@UNAME@_SZ_RES];
   long long iw[@UNAME@_DIM_(@UNAME@_SZ_IW)];
@@ -271,11 +280,19 @@ int @NAME@_set_offsets(@NAME@_workspace* ws, const double* r);
  *   A: out, @UNAME@_N_ROWS x @UNAME@_NQ, row-major, in the order of those rows; written only where
  *     the function returns 0.
  * gamma (> 0) is the rows' decay rate, tolerance (> 0) how far d = 0 may miss a bound and stand.
- * Returns 1 where d = 0 meets every bound to tolerance (u_ref is its own projection: no solve), 0
- * where a QP must move u_ref, or @UNAME@_ERR_NULL_ARGUMENT, @UNAME@_ERR_NOT_INITIALISED,
+ * Returns 0 where d = 0 meets every bound to tolerance (u_ref is its own projection: no solve),
+ * @UNAME@_PROJECTED where a QP must move u_ref, or @UNAME@_ERR_NULL_ARGUMENT, @UNAME@_ERR_NOT_INITIALISED,
  * @UNAME@_ERR_PARAMETER (gamma or tolerance). The workspace is not changed. */
 int @NAME@_projection_rows(const @NAME@_workspace* ws, double gamma, double tolerance, const double* u_ref,
                            double* A, double* lower, double* upper);
+
+/* QP mode in C: the step's command u (@UNAME@_NQ values, in place) projected onto @NAME@_projection_rows'
+ * bounds by a dual active-set method (Goldfarb and Idnani's, for the Hessian I), exact up to round-off;
+ * where u moves, the step's prediction of the next sample and the cascade's memory move with it. Call it
+ * right after @NAME@_step. Returns 0 where u stands, @UNAME@_PROJECTED where it was projected, or
+ * @UNAME@_ERR_QP_INFEASIBLE, @UNAME@_ERR_QP_ITERATIONS and the errors of @NAME@_projection_rows, with u
+ * and the workspace's carried state as they were. */
+int @NAME@_project(@NAME@_workspace* ws, double gamma, double tolerance, double* u);
 
 /* sizeof(@NAME@_workspace), for bindings that allocate it themselves. */
 unsigned long @NAME@_workspace_size(void);

@@ -1,13 +1,15 @@
 /* main.c: a closed loop around the @NAME@ controller, and the harness that checks it.
  *
  * Build: make             (or make sanitize: the same under AddressSanitizer and UBSan)
- * Use:   ./controller [--steps N] [--actions FILE] [--commands FILE] [--bench]
+ * Use:   ./controller [--steps N] [--actions FILE] [--commands FILE] [--bench] [--qp]
  *   Starts at the system file's q0/dq0/x0/p0 and runs N steps (default 1000) of the exact plant
  *   (q += dt u at the velocity level; the zero-order-hold double integrator at the acceleration
  *   level; x moves at dx0). The actions come from FILE (raw doubles, @NAME@_ACTION_DIM a step,
  *   reused from the start when it runs out) or, without one, from a fixed pseudo-random
  *   sequence in [-1, 1]. --commands writes every step's u (raw doubles, @NAME@_NQ a step).
- *   --bench prints the mean ns per @NAME@_step. Prints the return codes seen.
+ *   --bench prints the mean ns per @NAME@_step. --qp runs QP mode: each step's command projected by
+ *   @NAME@_project at the rate K_c (SafetyLayer(mode="qp")'s default), kept as it was where the
+ *   projection has no solution (its qp_fallback="nullspace"). Prints the return codes seen.
  *
  * Everything is allocated before the loop; the loop itself allocates nothing. */
 #include <stdio.h>
@@ -35,7 +37,8 @@ int main(int argc, char** argv) {
   double alpha[@NAME@_DIM_(AD)];
   long steps = 1000, n_actions = 0, k, warnings[32] = {0};
   const char *actions_path = NULL, *commands_path = NULL;
-  int bench = 0, i, rc;
+  long projected = 0, empty = 0;
+  int bench = 0, qp = 0, i, rc;
   unsigned long long state = 88172645463325252ULL;
   FILE* commands = NULL;
   struct timespec t0, t1;
@@ -46,8 +49,9 @@ int main(int argc, char** argv) {
     else if (strcmp(argv[i], "--actions") == 0 && i + 1 < argc) actions_path = argv[++i];
     else if (strcmp(argv[i], "--commands") == 0 && i + 1 < argc) commands_path = argv[++i];
     else if (strcmp(argv[i], "--bench") == 0) bench = 1;
+    else if (strcmp(argv[i], "--qp") == 0) qp = 1;
     else {
-      fprintf(stderr, "usage: %s [--steps N] [--actions FILE] [--commands FILE] [--bench]\n", argv[0]);
+      fprintf(stderr, "usage: %s [--steps N] [--actions FILE] [--commands FILE] [--bench] [--qp]\n", argv[0]);
       return 2;
     }
   }
@@ -92,6 +96,16 @@ int main(int argc, char** argv) {
       return 1;
     }
     for (i = 0; i < 5; ++i) warnings[i] += (rc >> i) & 1;
+    if (qp) {
+      rc = @NAME@_project(&ws, ws.params.K_c, 1e-9, u);
+      if (rc == @NAME@_ERR_QP_INFEASIBLE || rc == @NAME@_ERR_QP_ITERATIONS) {
+        empty += 1;
+      } else if (rc < 0) {
+        fprintf(stderr, "step %ld: the projection failed: %d\n", k, rc);
+        return 1;
+      }
+      projected += rc == @NAME@_PROJECTED;
+    }
     if (commands && fwrite(u, sizeof(double), NQ, commands) != (size_t)NQ) {
       fprintf(stderr, "cannot write %s\n", commands_path);
       return 1;
@@ -111,6 +125,7 @@ int main(int argc, char** argv) {
   if (commands) fclose(commands);
   printf("%ld steps; warnings: basis reset %ld, rank deficient %ld, box binding %ld, cascade restart %ld\n",
          steps, warnings[0], warnings[1], warnings[2], warnings[3]);
+  if (qp) printf("QP mode: %ld commands projected, %ld projections without a solution\n", projected, empty);
   if (bench && steps > 0) printf("%.1f ns per step\n", ns / (double)steps);
   return 0;
 }
