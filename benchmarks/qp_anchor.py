@@ -22,7 +22,8 @@ factor ``m n^2`` twice, solves ``4 m n`` a column for the correction, the chord 
 projection's ``k`` columns, the polar step ``3 nz k^2 + 10 k^3``; the dense form ``m^2 nz / 2 + m^3 / 6``
 a factor, ``m^2 + m nz`` a column) with the GFlop/s they make at the step's median, beside a
 single-thread dgemm (numpy, 256 x 256) timed in the same run. ``command_qp``: QP mode's command
-(``SafetyLayer(..., mode="qp", qp_solver="daqp")``, velocity level, the same compiled library) at the
+(``SafetyLayer(..., mode="qp")``, velocity level, the same compiled library; its default solver, the compiled
+step's own ``NAME_project``, or ``--qp-solver daqp`` for the Python DAQP workspace) at the
 same state and action, interleaved with the rest; ``qp_over_map_daqp`` is its median over the sum of
 the command's and DAQP's medians (issue 19: QP mode costs at most the map plus one DAQP solve);
 ``*_alone`` and ``qp_over_map_daqp_alone`` the same three replayed over the same steps each alone,
@@ -219,7 +220,7 @@ class Filters:
         self.u["osqp"] = self.osqp.solve().x
 
 
-def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
+def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver: str = "auto") -> dict:
     t0 = time.perf_counter()
     m, q0 = build(name)
     built = time.perf_counter() - t0
@@ -228,7 +229,8 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
     compile_s = time.perf_counter() - t0
     # QP mode projects the null-space step's command: the same sources, so the cached library, no compile.
     t0 = time.perf_counter()
-    qp_layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True, mode="qp", qp_solver="daqp")
+    qp_options = {} if qp_solver == "auto" else {"qp_solver": qp_solver}  # "auto": also a package without it
+    qp_layer = ro.SafetyLayer(m, dt=DT, velocity_limit=V_MAX, compiled=True, mode="qp", **qp_options)
     qp_layer_s = time.perf_counter() - t0
     accel = ro.SafetyLayer(m, dt=DT, level="acceleration", velocity_limit=V_MAX, acceleration_limit=20.0,
                            compiled=True) if acceleration else None
@@ -297,7 +299,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0) -> dict:
     result.update(rows=m.n_rows, joints=m.nq, tangent_dim=m.tangent_dim, form=m.resolved_map_form,
                   lowrank=lowrank(m),
                   multiply_adds=macs, gflops=2 * macs / (result["step"]["median_us"] * 1e3),
-                  build_s=built, compile_s=compile_s, qp_layer_s=qp_layer_s,
+                  build_s=built, compile_s=compile_s, qp_layer_s=qp_layer_s, qp_solver=getattr(qp_layer, "qp_solver", None) or "daqp",
                   ratio_daqp=result["command"]["median_us"] / result["daqp"]["median_us"] if "daqp" in result
                   else None,
                   qp_over_map_daqp=result["command_qp"]["median_us"]
@@ -323,6 +325,7 @@ def main(argv=None):
     ap = parser(__doc__, 2000)
     ap.add_argument("--systems", default=SYSTEMS, help=f"comma-separated (default {SYSTEMS})")
     ap.add_argument("--acceleration", action="store_true", help="also time the acceleration-level layer")
+    ap.add_argument("--qp-solver", default="auto", help="QP mode's solver (default: the layer's default)")
     args = ap.parse_args(argv)
     systems = ["7x35", "circle"] if args.quick else args.systems.split(",")
     steps = 50 if args.quick else args.steps
@@ -333,7 +336,7 @@ def main(argv=None):
           f"{'QP/(cmd+DAQP)':>13s} {'alone: cmd':>10s} {'DAQP':>6s} {'QP mode':>7s} {'QP/(cmd+DAQP)':>13s} "
           f"{'compile s':>9s} {'QP layer s':>10s}")
     for name in systems:
-        r = measure(name, steps, args.acceleration)
+        r = measure(name, steps, args.acceleration, qp_solver=args.qp_solver)
         results[name] = r
         form = "lowrank" if r["lowrank"] else r["form"]
         anchor = {k: f"{r[k]['median_us']:7.1f}" if k in r else "    n/a" for k in SOLVERS}
