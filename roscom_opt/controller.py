@@ -79,6 +79,23 @@ class StepOptions:
     strict: bool = False
 
 
+QP_FALLBACKS = ("nullspace", "stop", "raise")  # NAME_qp_fallback's values, in order
+
+
+@dataclass(frozen=True)
+class QPOptions:
+    """QP mode as a system file's layer sets it, for a controller folder (``NAME_params.c``)."""
+
+    on: bool
+    gamma: float
+    tolerance: float
+    fallback: str
+
+    @classmethod
+    def of(cls, layer) -> "QPOptions":
+        return cls(layer.mode == "qp", layer.qp_gamma, layer.qp_tolerance, layer.qp_fallback)
+
+
 class ControllerSource:
     """The C of one manifold's controller at one level and discretisation (null-space mode)."""
 
@@ -238,8 +255,9 @@ class ControllerSource:
             written.append(path)
         return written
 
-    def write_params(self, directory: Path, source: str, options: StepOptions, start: Mapping[str, np.ndarray]) -> Path:
-        """``NAME_params.c``: ``options`` as ``NAME_default_params``, the start, and ``NAME_init``."""
+    def write_params(self, directory: Path, source: str, options: StepOptions, start: Mapping[str, np.ndarray],
+                     qp: "QPOptions") -> Path:
+        """``NAME_params.c``: ``options`` as ``NAME_default_params``, the start, QP mode's options, and ``NAME_init``."""
         m = self.manifold
 
         def array(values, n):
@@ -265,6 +283,10 @@ class ControllerSource:
             f"  .mismatch_steps = {int(options.mismatch_steps)}"])
         text = self._substitute((TEMPLATES / "controller_params.c").read_text(), source)
         text = text.replace("@PARAMS@", params)
+        for key, value in (("@QP@", str(int(qp.on))), ("@QP_GAMMA@", _c_double(qp.gamma)),
+                           ("@QP_TOLERANCE@", _c_double(qp.tolerance)),
+                           ("@QP_FALLBACK@", str(QP_FALLBACKS.index(qp.fallback)))):
+            text = text.replace(key, value)
         for key, n in (("q0", m.nq), ("dq0", m.nq), ("x0", m.nx), ("dx0", m.nx), ("p0", m.np)):
             text = text.replace(f"@{key.upper()}@", array(start[key], n)[1:-1])
         path = inside(directory, f"{self.name}_params.c")
@@ -276,7 +298,9 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
     """The controller folder of a :class:`~roscom_opt.system_file.System` (``roscom codegen --controller``).
 
     The system file must define ``layer_options`` (at least ``dt``): a controller's period, level,
-    limits and gains are part of its safety promise, so none is guessed. QP mode is Python-only.
+    limits and gains are part of its safety promise, so none is guessed. With ``mode="qp"`` the folder's
+    ``main.c`` projects every step's command (``NAME_project``) with the file's ``qp_gamma``,
+    ``qp_tolerance`` and ``qp_fallback``, which ``NAME_params.c`` records.
     """
     path = getattr(system, "path", "the system")
     if not system.layer_options:
@@ -285,12 +309,13 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
             "layer_options = {'dt': 0.01, 'level': 'velocity', 'velocity_limit': 2.0}")
     if "dt" not in system.layer_options:
         raise InvalidParameterError(f"{path}: `layer_options` has no 'dt' (the control period the map is built for)")
-    if system.layer_options.get("mode", "nullspace") != "nullspace":
-        raise InvalidParameterError(f"{path}: layer_options mode={system.layer_options['mode']!r}: the C controller is "
-                                    "generated in null-space mode: leave `mode` out and call NAME_project(&ws, gamma, "
-                                    "tolerance, u) after NAME_step for QP mode (docs/c_api.md)")
+    qp_solver = system.layer_options.get("qp_solver", "auto")
+    if system.layer_options.get("mode") == "qp" and qp_solver not in ("auto", "compiled"):
+        raise InvalidParameterError(f"{path}: layer_options qp_solver={qp_solver!r} is a Python solver; the C "
+                                    "controller projects with its own (NAME_project): leave qp_solver out")
     name = check_name(name)
-    layer = system.layer(compiled=False)  # checks every option, names a bad level or limit
+    # Interpreted: checks every option, names a bad level or limit (and QP mode's solver is then Python's).
+    layer = system.layer(compiled=False, **({"qp_solver": "auto"} if qp_solver == "compiled" else {}))
     layer.reset(system.q0, system.dq0, system.x0, system.p0, system.dx0)  # the tracking cap at the start
     directory = Path(directory)
     options = layer.step_options()
@@ -299,7 +324,7 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
     options = layer.step_options()
     written = source.write_step(directory, label, options.offsets)
     start = {"q0": system.q0, "dq0": system.dq0, "x0": system.x0, "dx0": system.dx0, "p0": system.p0}
-    written.append(source.write_params(directory, label, options, start))
+    written.append(source.write_params(directory, label, options, start, QPOptions.of(layer)))
     main = inside(directory, "main.c")
     main.write_text(source._substitute((TEMPLATES / "controller_example.c").read_text(), label))
     makefile = inside(directory, "Makefile")

@@ -54,21 +54,24 @@ def test_the_c_harness_runs_the_python_layer_for_1e5_steps(tmp_path, case, steps
     (the compact form), for fewer steps, also in QP mode (``main.c --qp``: NAME_project after each step)."""
     qp = case.endswith("_qp")
     if case.startswith("air_hockey"):
-        folder = tmp_path / "hockey"
-        assert main(["codegen", str(HOCKEY), "--controller", str(folder), "--name", "hockey"]) == 0
-        system = load_system(HOCKEY)
+        folder, path = tmp_path / "hockey", HOCKEY
+        if qp:  # the system file asks for QP mode; main.c follows it, with the file's rate and fallback
+            path = tmp_path / "hockey_qp.py"
+            path.write_text(HOCKEY.read_text() + '\nlayer_options = {**layer_options, "mode": "qp", "qp_gamma": 5.0}\n')
+        assert main(["codegen", str(path), "--controller", str(folder), "--name", "hockey"]) == 0
+        system = load_system(path)
     else:
         folder = _controller(tmp_path, case)
         system = load_system(_system_file(tmp_path, case))
     level = system.level
     binary = _make(folder)
-    layer = system.layer(mode="qp") if qp else system.layer()
+    layer = system.layer()
+    assert layer.mode == ("qp" if qp else "nullspace")
     rng = np.random.default_rng(3)
     actions = rng.uniform(-1, 1, (ACTIONS, layer.action_dim))
     actions.tofile(folder / "actions.bin")
     run = subprocess.run([str(binary), "--steps", str(steps), "--actions", "actions.bin", "--commands",
-                          "commands.bin", *(["--qp"] if qp else [])], cwd=folder, capture_output=True, text=True,
-                         check=True)
+                          "commands.bin"], cwd=folder, capture_output=True, text=True, check=True)
     assert f"{steps} steps" in run.stdout
     if qp:
         projected = int(re.search(r"QP mode: (\d+) commands projected", run.stdout).group(1))
@@ -215,10 +218,10 @@ def test_a_name_that_is_not_a_c_identifier_is_refused(tmp_path, capsys, name):
         c_step.write_controller(load_system(ARM), tmp_path / "out", name)
 
 
-def test_qp_mode_is_refused_with_the_reason(tmp_path):
+def test_a_python_qp_solver_is_refused_with_the_reason(tmp_path):
     path = tmp_path / "qp.py"
-    path.write_text(ARM.read_text() + '\nlayer_options = {"dt": 0.01, "mode": "qp"}\n')
-    with pytest.raises(InvalidParameterError, match="call NAME_project"):
+    path.write_text(ARM.read_text() + '\nlayer_options = {"dt": 0.01, "mode": "qp", "qp_solver": "osqp"}\n')
+    with pytest.raises(InvalidParameterError, match="projects with its own"):
         c_step.write_controller(load_system(path), tmp_path / "out")
 
 

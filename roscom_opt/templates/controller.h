@@ -156,6 +156,13 @@ extern const double @NAME@_q0[@UNAME@_DIM_(@UNAME@_NQ)], @NAME@_dq0[@UNAME@_DIM_
 extern const double @NAME@_x0[@UNAME@_DIM_(@UNAME@_NX)], @NAME@_dx0[@UNAME@_DIM_(@UNAME@_NX)];
 extern const double @NAME@_p0[@UNAME@_DIM_(@UNAME@_NP)];
 
+/* (@NAME@_params.c) QP mode as the system file's layer_options set it: @NAME@_qp is 1 for mode="qp";
+ * @NAME@_qp_gamma and @NAME@_qp_tolerance are the arguments for @NAME@_project; @NAME@_qp_fallback says
+ * what to command where it fails: 0 the step's u (qp_fallback="nullspace"), 1 a stop ("stop"), 2 none:
+ * an error ("raise"). */
+extern const int @NAME@_qp, @NAME@_qp_fallback;
+extern const double @NAME@_qp_gamma, @NAME@_qp_tolerance;
+
 typedef struct {
   long steps;                 /* steps since the last init/reset */
   long basis_resets;          /* tangent bases rebuilt by SVD since the last init/reset */

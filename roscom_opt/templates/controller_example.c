@@ -7,9 +7,10 @@
  *   level; x moves at dx0). The actions come from FILE (raw doubles, @NAME@_ACTION_DIM a step,
  *   reused from the start when it runs out) or, without one, from a fixed pseudo-random
  *   sequence in [-1, 1]. --commands writes every step's u (raw doubles, @NAME@_NQ a step).
- *   --bench prints the mean ns per @NAME@_step. --qp runs QP mode: each step's command projected by
- *   @NAME@_project at the rate K_c (SafetyLayer(mode="qp")'s default), kept as it was where the
- *   projection has no solution (its qp_fallback="nullspace"). Prints the return codes seen.
+ *   --bench prints the mean ns per @NAME@_step. QP mode (the system file's mode="qp", or --qp) projects
+ *   each step's command by @NAME@_project with the file's qp_gamma and qp_tolerance, and where the
+ *   projection has no solution does what its qp_fallback says (@NAME@_qp_fallback). Prints the return
+ *   codes seen.
  *
  * Everything is allocated before the loop; the loop itself allocates nothing. */
 #include <stdio.h>
@@ -38,7 +39,7 @@ int main(int argc, char** argv) {
   long steps = 1000, n_actions = 0, k, warnings[32] = {0};
   const char *actions_path = NULL, *commands_path = NULL;
   long projected = 0, empty = 0;
-  int bench = 0, qp = 0, i, rc;
+  int bench = 0, qp = @NAME@_qp, i, rc;
   unsigned long long state = 88172645463325252ULL;
   FILE* commands = NULL;
   struct timespec t0, t1;
@@ -97,9 +98,13 @@ int main(int argc, char** argv) {
     }
     for (i = 0; i < 5; ++i) warnings[i] += (rc >> i) & 1;
     if (qp) {
-      rc = @NAME@_project(&ws, ws.params.K_c, 1e-9, u);
-      if (rc == @NAME@_ERR_QP_INFEASIBLE || rc == @NAME@_ERR_QP_ITERATIONS) {
+      rc = @NAME@_project(&ws, @NAME@_qp_gamma, @NAME@_qp_tolerance, u);
+      if ((rc == @NAME@_ERR_QP_INFEASIBLE || rc == @NAME@_ERR_QP_ITERATIONS) && @NAME@_qp_fallback != 2) {
         empty += 1;
+        for (i = 0; @NAME@_qp_fallback == 1 && i < NQ; ++i) { /* a stop: rest, or brake as hard as allowed */
+          double brake = -dq[i] / ws.params.dt, limit = ws.params.acceleration_limit[i];
+          u[i] = @NAME@_ACCELERATION ? (brake > limit ? limit : brake < -limit ? -limit : brake) : 0.0;
+        }
       } else if (rc < 0) {
         fprintf(stderr, "step %ld: the projection failed: %d\n", k, rc);
         return 1;

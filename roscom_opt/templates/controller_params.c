@@ -18,6 +18,14 @@ const double @NAME@_x0[@NAME@_DIM_(@NAME@_NX)] = {@X0@};
 const double @NAME@_dx0[@NAME@_DIM_(@NAME@_NX)] = {@DX0@};
 const double @NAME@_p0[@NAME@_DIM_(@NAME@_NP)] = {@P0@};
 
+/* QP mode as the system file's layer_options set it (mode="qp": 1), the rate and tolerance for
+ * @NAME@_project, and what to command where it fails: 0 the step's u ("nullspace"), 1 a stop, 2 an
+ * error ("raise"). */
+const int @NAME@_qp = @QP@;
+const double @NAME@_qp_gamma = @QP_GAMMA@;
+const double @NAME@_qp_tolerance = @QP_TOLERANCE@;
+const int @NAME@_qp_fallback = @QP_FALLBACK@;
+
 int @NAME@_init(@NAME@_workspace* ws, const double* q0, const double* dq0, const double* x0, const double* p0) {
   return @NAME@_init_params(ws, &@NAME@_default_params, q0, dq0, x0, p0);
 }
