@@ -688,7 +688,8 @@ int @NAME@_projection_rows(const workspace* ws, double gamma, double tolerance, 
  * bounds stay met) and dropping an active bound whose multiplier would turn negative. Every iterate is
  * the projection onto its active set, so it ends at the exact projection, or proves the bounds empty
  * where the new normal depends on active ones whose multipliers cannot give way. The active normals'
- * Gram matrix N^T N is factored afresh when the set changes: at most NQ normals, a few changes a step. */
+ * Gram matrix N^T N keeps its Cholesky factor: a bound that joins adds a column, O(k); one that leaves
+ * has it factored afresh, O(k^2 NQ), which is rarer. */
 #define QP_ITERATIONS (4 * (NQ + NR) + 50)
 #define QP_DEPENDENT 1e-12 /* |z|^2 below this share of |n|^2: the normal lies in the active normals' span */
 
@@ -717,8 +718,9 @@ static void qp_axpy(const workspace* ws, int i, double t, double* v) {
 static int qp_row(int a) { return (a > 0 ? a : -a) - 1; }
 static double qp_sign(int a) { return a > 0 ? 1.0 : -1.0; }
 
-/* The Cholesky factor R (upper, column-major in NQ x NQ) of the k active normals' Gram matrix; 0 where it
- * has lost rank (cannot happen for normals added by qp_solve, which adds only independent ones). */
+/* The Cholesky factor R (upper, column-major in NQ x NQ) of the k active normals' Gram matrix, afresh
+ * (after a bound left the set; one that joins adds a column). 0 where it has lost rank, which the
+ * independent normals qp_solve keeps cannot. */
 static int qp_factor(workspace* ws, int k) {
   double* R = ws->qp_R;
   int a, b, c;
@@ -742,13 +744,14 @@ static int qp_factor(workspace* ws, int k) {
   return 1;
 }
 
-/* r = (N^T N)^{-1} w in place, by the factor. */
-static void qp_gram_solve(const workspace* ws, int k, double* w) {
+/* r = (N^T N)^{-1} w in place, by the factor; R^{-T} w, on the way, into forward. */
+static void qp_gram_solve(const workspace* ws, int k, double* w, double* forward) {
   const double* R = ws->qp_R;
   int a, c;
   for (a = 0; a < k; ++a) {
     for (c = 0; c < a; ++c) w[a] -= R[c + a * NQ] * w[c];
     w[a] /= R[a + a * NQ];
+    forward[a] = w[a];
   }
   for (a = k - 1; a >= 0; --a) {
     for (c = a + 1; c < k; ++c) w[a] -= R[a + c * NQ] * w[c];
@@ -788,7 +791,7 @@ static int qp_solve(workspace* ws, double tolerance) {
         const int ra = qp_row(a);
         r[i] = qp_sign(a) * (ra < NQ ? z[ra] : qp_dot(ws, ra, z));
       }
-      qp_gram_solve(ws, k, r);
+      qp_gram_solve(ws, k, r, ws->qp_c);
       for (i = 0; i < k; ++i) qp_axpy(ws, qp_row(ws->qp_active[i]), -qp_sign(ws->qp_active[i]) * r[i], z);
       for (j = 0; j < NQ; ++j) zz += z[j] * z[j];
       if (zz > QP_DEPENDENT * norm) full = violation / zz;
@@ -803,17 +806,18 @@ static int qp_solve(workspace* ws, double tolerance) {
         for (j = 0; j < NQ; ++j) d[j] -= t * z[j];
       for (i = 0; i < k; ++i) lambda[i] -= t * r[i];
       lambda_p += t;
-      if (full <= partial) { /* the bound is met: it joins the active set */
+      if (full <= partial) { /* the bound is met: it joins the active set, and the factor gains a column */
+        for (i = 0; i < k; ++i) ws->qp_R[i + k * NQ] = ws->qp_c[i];
+        ws->qp_R[k + k * NQ] = sqrt(zz); /* |n|^2 - |R^{-T} N^T n|^2, the new pivot */
         ws->qp_active[k] = p;
-        lambda[k] = lambda_p;
-        if (!qp_factor(ws, ++k)) return @NAME@_ERR_QP_INFEASIBLE;
+        lambda[k++] = lambda_p;
         break;
       }
       for (i = drop; i + 1 < k; ++i) { /* the blocking bound leaves the active set */
         ws->qp_active[i] = ws->qp_active[i + 1];
         lambda[i] = lambda[i + 1];
       }
-      qp_factor(ws, --k);
+      if (!qp_factor(ws, --k)) return @NAME@_ERR_QP_ITERATIONS;
     }
   }
 }

@@ -225,7 +225,7 @@ typedef struct {
   /* QP mode (@NAME@_project): the projection's data and the dual active-set's work. */
   double qp_A[@UNAME@_DIM_(@UNAME@_N_ROWS * @UNAME@_NQ)], qp_lower[@UNAME@_NQ + @UNAME@_N_ROWS];
   double qp_upper[@UNAME@_NQ + @UNAME@_N_ROWS], qp_d[@UNAME@_NQ], qp_z[@UNAME@_NQ], qp_w[@UNAME@_NQ];
-  double qp_lambda[@UNAME@_NQ], qp_R[@UNAME@_NQ * @UNAME@_NQ];
+  double qp_lambda[@UNAME@_NQ], qp_c[@UNAME@_NQ], qp_R[@UNAME@_NQ * @UNAME@_NQ];
   int qp_active[@UNAME@_NQ];                    /* row i of [I; A] as i + 1 (upper bound) or -(i + 1) (lower) */
   const double* arg[@UNAME@_SZ_ARG];
   double* res[@UNAME@_SZ_RES];
