@@ -14,6 +14,10 @@ would see in the layer) and interleaved across backends, by:
 - ``raw:daqp-model`` and ``raw:quadprog``: the bare solver calls without ``ProjectionQP``
   around them, to show what the wrapper costs.
 
+Besides, ``compiled``: the compiled step's own solver (``NAME_project``'s dual active-set method, the
+default of a compiled QP layer) on the same QPs, alone and timed in C around each solve, with no Python
+call (``roscom_opt.controller.ProjectionHarness``; skipped without a C compiler).
+
 Then each ``ProjectionQP`` backend runs alone over the whole trajectory (as the layer calls one
 solver, with nobody else between its calls taking its caches): the speed the default is chosen
 by and the target is read against.
@@ -28,7 +32,9 @@ problem falls back to SLSQP at ftol 1e-15. The KKT residual of every answer is a
 """
 from __future__ import annotations
 
+import shutil
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -40,6 +46,7 @@ from scipy.optimize import minimize  # noqa: E402
 
 import roscom_opt as ro  # noqa: E402
 from _common import arm_manifold, circle_manifold, fmt, parser, stats, write_json  # noqa: E402
+from roscom_opt.controller import ProjectionHarness  # noqa: E402
 from roscom_opt.qp import ProjectionQP, kkt_residual  # noqa: E402
 
 TARGET_US, TARGET_ERROR = 30.0, 1e-6  # arm QP with the chosen default (BENCHMARKS.md)
@@ -190,6 +197,31 @@ def solve_breakdown(data, n, n_eq, n_in, number=3000):
     return {k: percall(fn, number)["median_us"] for k, fn in parts.items()}
 
 
+def as_projection(data):
+    """``(A, lower, upper)`` of the projection of ``u_ref`` as bounds on ``d = u - u_ref``, the box first
+    (``NAME_projection_rows``' layout)."""
+    u_ref, A_eq, b_eq, A_in, b_in, lo, hi = data
+    room_eq = b_eq - A_eq @ u_ref
+    return (np.vstack([A_eq, A_in]), np.concatenate([lo - u_ref, room_eq, np.full(A_in.shape[0], -np.inf)]),
+            np.concatenate([hi - u_ref, room_eq, b_in - A_in @ u_ref]))
+
+
+def compiled_solver(m, needs, refs):
+    """The compiled step's solver alone on ``needs``: its time in C (us), its error against ``refs``, its KKT
+    residuals and failures; None without a C compiler."""
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        return None
+    with tempfile.TemporaryDirectory() as folder:
+        codes, ns, ds = ProjectionHarness(m, folder).solve(as_projection(d) for d in needs)
+    xs = [d[0] + dd for d, dd in zip(needs, ds)]
+    errors = np.array([np.abs(x - ref).max() for x, ref in zip(xs, refs)])
+    out = stats(ns / 1e3)
+    out.update(max_error=float(errors.max(initial=0.0)), median_error=float(np.median(errors)),
+               max_kkt_residual=float(max((kkt_residual(x, *d) for x, d in zip(xs, needs)), default=0.0)),
+               failures=int(np.count_nonzero(codes)))
+    return out
+
+
 def run_system(name, m, q0, p, steps):
     problems, n_eq, n_in = record(m, q0, p, steps)
     n = m.nq
@@ -244,6 +276,10 @@ def run_system(name, m, q0, p, steps):
     if needs:
         result["daqp_breakdown_us"] = solve_breakdown(needs[len(needs) // 2], n, n_eq, n_in,
                                                       number=300 if steps <= 100 else 3000)
+    if needs:
+        compiled = compiled_solver(m, needs, refs)
+        if compiled is not None:
+            result["compiled"] = compiled
     for k in names:
         s = stats(times[k] / 1e3) if needs else {}
         s.update({"max_error": float(errors[k].max(initial=0.0)),
@@ -296,6 +332,10 @@ def main(argv=None):
             print(fmt(f"alone, solver-needing QPs, {k}", s))
         for k, s in res["all_qps_through_projectionqp"].items():
             print(fmt(f"alone, all {res['qps']} QPs, {k}", s))
+        if "compiled" in res:
+            s = res["compiled"]
+            print(fmt("compiled (NAME_project's solver, timed in C, alone)", s,
+                      f"max err {s['max_error']:.1e}  kkt {s['max_kkt_residual']:.1e}  failures {s['failures']}"))
         if "daqp_breakdown_us" in res:
             print("ProjectionQP.solve with daqp, median per call (us): "
                   + ", ".join(f"{k} {v:.2f}" for k, v in res["daqp_breakdown_us"].items()))

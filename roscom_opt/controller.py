@@ -25,6 +25,7 @@ import math
 import os
 import re
 import shutil
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -330,6 +331,42 @@ def write_controller(system, directory, name: str = "roscom_controller") -> list
     makefile = inside(directory, "Makefile")
     makefile.write_text((TEMPLATES / "controller.mk").read_text().replace("@NAME@", name))
     return written + [main, makefile]
+
+
+class ProjectionHarness:
+    """The step's projection solver (``NAME_project``'s) alone, as a program, for tests and benchmarks: it solves
+    ``min |d|^2  s.t.  lower <= [I; A] d <= upper`` on given data of a manifold's sizes and times each solve."""
+
+    NAME = "harness"
+
+    def __init__(self, manifold, directory):
+        self.nq, self.n_rows = manifold.nq, manifold.n_rows
+        self.directory = Path(directory)
+        source = ControllerSource(manifold, "velocity", "discrete", self.NAME)
+        source.write_step(self.directory, "the projection harness")
+        program = inside(self.directory, "harness.c")
+        program.write_text(source._substitute((TEMPLATES / "projection_harness.c").read_text(), "the harness"))
+        compiler = shutil.which("cc") or shutil.which("gcc")
+        if compiler is None:
+            raise CodegenError("the projection harness needs a C compiler (cc or gcc)")
+        run = subprocess.run([compiler, "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-unused-function", "-o",
+                              "harness", "harness.c", f"{self.NAME}_functions.c", "-lm"], cwd=self.directory,
+                             capture_output=True, text=True)
+        if run.returncode:
+            raise CodegenError(f"the projection harness did not compile in {self.directory}:\n{run.stderr[-2000:]}")
+
+    def solve(self, problems) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(codes, ns, d)`` for ``problems``, an iterable of ``(A, lower, upper)``, in order."""
+        with open(self.directory / "problems.bin", "wb") as f:
+            count = 0
+            for A, lower, upper in problems:
+                for a, shape in ((A, (self.n_rows, self.nq)), (lower, (self.nq + self.n_rows,)),
+                                 (upper, (self.nq + self.n_rows,))):
+                    np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape)).tofile(f)
+                count += 1
+        subprocess.run([str(self.directory / "harness")], cwd=self.directory, check=True)
+        solutions = np.fromfile(self.directory / "solutions.bin").reshape(count, 2 + self.nq)
+        return solutions[:, 0].astype(int), solutions[:, 1], solutions[:, 2:]
 
 
 # ---- the library the layer calls ---------------------------------------------------------------

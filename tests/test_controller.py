@@ -354,42 +354,15 @@ def test_the_compiled_projection_is_daqps_and_meets_the_kkt_conditions(scene, le
     assert infeasible == 0 if scene == "planes" else infeasible > 0
 
 
-QP_HARNESS = r"""
-/* qp_solve, the controller's projection, on the problems in problems.bin (A, lower, upper each), into
- * solutions.bin (the return code, then d). */
-#include <stdio.h>
-#include "qp_controller.c"
-int main(void) {
-  static qp_workspace ws;
-  FILE *in = fopen("problems.bin", "rb"), *out = fopen("solutions.bin", "wb");
-  while (fread(ws.qp_A, sizeof(double), NR * NQ, in) == NR * NQ) {
-    double code;
-    if (fread(ws.qp_lower, sizeof(double), NQ + NR, in) != NQ + NR) return 1;
-    if (fread(ws.qp_upper, sizeof(double), NQ + NR, in) != NQ + NR) return 1;
-    code = qp_solve(&ws, 1e-9);
-    fwrite(&code, sizeof(double), 1, out);
-    fwrite(ws.qp_d, sizeof(double), NQ, out);
-  }
-  fclose(in);
-  fclose(out);
-  return 0;
-}
-"""
-
-
 @needs_cc
 def test_the_projection_solver_on_random_qps_is_daqps(tmp_path):
-    """The C dual active-set method (qp_solve) on 400 random projections, 3 variables, a box and 25 rows whose
-    bounds often conflict: where DAQP solves, the same d to 1e-9 and a KKT certificate; where DAQP finds the
-    bounds empty, so does the C solver. Random rows also make bounds leave the active set on the way (the
+    """The C dual active-set method (NAME_project's solver alone, ``ProjectionHarness``) on 400 random
+    projections, 3 variables, a box and 25 rows whose bounds often conflict: where DAQP solves, the same d to 1e-9
+    and a KKT certificate; where DAQP finds the bounds empty, so does the C solver. Random rows also make bounds leave the active set on the way (the
     partial steps and the refactoring), which the layer's trajectories rarely need."""
     from roscom_opt.qp import ProjectionQP, kkt_residual
     m = _half_planes_arm(12)
     nq, nr = m.nq, m.n_rows
-    c_step.ControllerSource(m, "velocity", "discrete", "qp").write_step(tmp_path, "test")
-    (tmp_path / "harness.c").write_text(QP_HARNESS)
-    subprocess.run(["cc", "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-unused-function", "-o", "harness",
-                    "harness.c", "qp_functions.c", "-lm"], cwd=tmp_path, check=True, capture_output=True, text=True)
     rng = np.random.default_rng(5)
     problems = []
     for _ in range(400):
@@ -397,18 +370,12 @@ def test_the_projection_solver_on_random_qps_is_daqps(tmp_path):
         lower = np.concatenate([-rng.uniform(0.1, 2.0, nq), np.full(nr, -np.inf)])
         upper = np.concatenate([rng.uniform(0.1, 2.0, nq), rng.normal(1.0, 0.8, nr)])
         problems.append((A, lower, upper))
-    with open(tmp_path / "problems.bin", "wb") as f:
-        for A, lower, upper in problems:
-            for a in (A, lower, upper):
-                a.tofile(f)
-    subprocess.run([str(tmp_path / "harness")], cwd=tmp_path, check=True)
-    solutions = np.fromfile(tmp_path / "solutions.bin").reshape(len(problems), 1 + nq)
+    codes, _, ds = c_step.ProjectionHarness(m, tmp_path).solve(problems)
     solved = empty = 0
-    for (A, lower, upper), row in zip(problems, solutions):
+    for (A, lower, upper), code, d in zip(problems, codes, ds):
         daqp = ProjectionQP(nq, 0, nr, "daqp")
         daqp.buffers[0][...], daqp.buffers[1][...], daqp.buffers[2][...] = A, lower, upper
         result = daqp.solve_filled(np.zeros(nq))
-        code, d = int(row[0]), row[1:]
         if not result.success:
             assert "infeasible" in result.status and code == c_step.ERR_QP_INFEASIBLE
             empty += 1
