@@ -32,7 +32,6 @@ problem falls back to SLSQP at ftol 1e-15. The KKT residual of every answer is a
 """
 from __future__ import annotations
 
-import shutil
 import sys
 import tempfile
 import time
@@ -47,6 +46,7 @@ from scipy.optimize import minimize  # noqa: E402
 import roscom_opt as ro  # noqa: E402
 from _common import arm_manifold, circle_manifold, fmt, parser, stats, write_json  # noqa: E402
 from roscom_opt.controller import ProjectionHarness  # noqa: E402
+from roscom_opt.errors import CompilerNotFoundError  # noqa: E402
 from roscom_opt.qp import ProjectionQP, kkt_residual  # noqa: E402
 
 TARGET_US, TARGET_ERROR = 30.0, 1e-6  # arm QP with the chosen default (BENCHMARKS.md)
@@ -209,10 +209,12 @@ def as_projection(data):
 def compiled_solver(m, needs, refs):
     """The compiled step's solver alone on ``needs``: its time in C (us), its error against ``refs``, its KKT
     residuals and failures; None without a C compiler."""
-    if shutil.which("cc") is None and shutil.which("gcc") is None:
-        return None
     with tempfile.TemporaryDirectory() as folder:
-        codes, ns, ds = ProjectionHarness(m, folder).solve(as_projection(d) for d in needs)
+        try:
+            harness = ProjectionHarness(m, folder)
+        except CompilerNotFoundError:
+            return None
+        codes, ns, ds = harness.solve(as_projection(d) for d in needs)
     xs = [d[0] + dd for d, dd in zip(needs, ds)]
     errors = np.array([np.abs(x - ref).max() for x, ref in zip(xs, refs)])
     out = stats(ns / 1e3)
@@ -276,7 +278,6 @@ def run_system(name, m, q0, p, steps):
     if needs:
         result["daqp_breakdown_us"] = solve_breakdown(needs[len(needs) // 2], n, n_eq, n_in,
                                                       number=300 if steps <= 100 else 3000)
-    if needs:
         compiled = compiled_solver(m, needs, refs)
         if compiled is not None:
             result["compiled"] = compiled

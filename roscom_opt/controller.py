@@ -33,7 +33,7 @@ from typing import Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .codegen import CFLAGS, CodegenError, cache_dir, check_name, compile_shared, generate, inside
+from .codegen import CFLAGS, CodegenError, cache_dir, check_name, compile_shared, find_compiler, generate, inside
 from .errors import InvalidParameterError
 
 TEMPLATES = Path(__file__).with_name("templates")
@@ -155,7 +155,6 @@ class ControllerSource:
             "@RANK_TOL@": _c_double(m.rank_tol), "@SLACK_EXP@": str(int(m.slack.kind == "exp")),
             "@SLACK_BETA@": _c_double(m.slack.beta),
             "@SLACK_ROWS@": ", ".join(str(int(i)) for i in m.slack_rows) or "0",
-            "@N_HELD@": str(sum(not row.has_slack for row in m.rows)),
             "@PROJECTION_ORDER@": ", ".join(str(i) for i in self.projection_order) or "0",
             "@OUTPUT_NAMES@": ", ".join(self.outputs),
             "@WORK_SIZES@": "\n".join([
@@ -346,10 +345,7 @@ class ProjectionHarness:
         source.write_step(self.directory, "the projection harness")
         program = inside(self.directory, "harness.c")
         program.write_text(source._substitute((TEMPLATES / "projection_harness.c").read_text(), "the harness"))
-        compiler = shutil.which("cc") or shutil.which("gcc")
-        if compiler is None:
-            raise CodegenError("the projection harness needs a C compiler (cc or gcc)")
-        run = subprocess.run([compiler, "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-unused-function", "-o",
+        run = subprocess.run([find_compiler(), "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-unused-function", "-o",
                               "harness", "harness.c", f"{self.NAME}_functions.c", "-lm"], cwd=self.directory,
                              capture_output=True, text=True)
         if run.returncode:

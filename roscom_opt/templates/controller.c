@@ -38,7 +38,7 @@
 /* Rows that carry a slack variable, in slack order. */
 static const int slack_rows[@NAME@_DIM_(NS)] = {@SLACK_ROWS@};
 /* The rows in QP mode's order: held equalities (no slack) first, then the slack rows. */
-#define N_HELD @N_HELD@
+#define N_HELD (NR - NS)
 static const int projection_order[@NAME@_DIM_(NR)] = {@PROJECTION_ORDER@};
 
 @GLUE@
