@@ -51,11 +51,16 @@ POLAR_UNROLLED_MAX = 5000
 DEFINITION_UNROLLED_MAX = 50000
 # Rows per joint above which the pseudo-inverse takes the low-rank form (``lowrank``).
 LOWRANK_ROWS_PER_JOINT = 3
+# A row of the low-rank factor joins its block (``_lowrank_factor``) where ``d_j + damping`` exceeds this share of
+# ``1 + |u_j|^2``: each block row then adds at most ``1 / BLOCK_THRESHOLD`` to the condition of ``G``, so that
+# ``G^{-1}``'s round-off stays near ``m * 1e-12`` of its scale at 100 rows; a row nearer its bound is held.
+BLOCK_THRESHOLD = 1e-4
 
 
 def thresholds() -> tuple[int, ...]:
     """The size limits that choose this module's code; a built map's cache key must hold them."""
-    return STEP_UNROLLED_MAX, KERNEL_UNROLLED_MAX, POLAR_UNROLLED_MAX, LOWRANK_ROWS_PER_JOINT, DEFINITION_UNROLLED_MAX
+    return (STEP_UNROLLED_MAX, KERNEL_UNROLLED_MAX, POLAR_UNROLLED_MAX, LOWRANK_ROWS_PER_JOINT, DEFINITION_UNROLLED_MAX,
+            BLOCK_THRESHOLD)
 
 
 def _step_type(multiply_adds: int):
@@ -255,36 +260,94 @@ def _definition_type(instructions: int):
 
 
 @lru_cache(maxsize=None)
+def _spd_inverse(n: int) -> ca.Function:
+    """(G) -> G^{-1} for symmetric ``G >= I``: its Cholesky factor ``R``, ``Z = R^{-1}``, then ``Z^T Z`` (lower
+    triangle, mirrored). No pivot floor: every pivot is at least 1. C: ``rk_spd_inverse``, the same loops."""
+    G = ca.SX.sym("G", n, n)
+    R = [[None] * n for _ in range(n)]
+    for j in range(n):
+        acc = G[j, j]
+        for a in range(j):
+            acc = acc - R[j][a] * R[j][a]
+        R[j][j] = ca.sqrt(acc)
+        for i in range(j + 1, n):
+            acc = G[i, j]
+            for a in range(j):
+                acc = acc - R[i][a] * R[j][a]
+            R[i][j] = acc / R[j][j]
+    Z = [[None] * n for _ in range(n)]
+    for c in range(n):
+        Z[c][c] = 1.0 / R[c][c]
+        for i in range(c + 1, n):
+            acc = R[i][c] * Z[c][c]
+            for a in range(c + 1, i):
+                acc = acc + R[i][a] * Z[a][c]
+            Z[i][c] = -acc / R[i][i]
+    out = ca.SX.zeros(n, n)
+    for j in range(n):
+        for i in range(j, n):
+            acc = Z[i][i] * Z[i][j]
+            for a in range(i + 1, n):
+                acc = acc + Z[a][i] * Z[a][j]
+            out[i, j] = out[j, i] = acc
+    return ca.Function(f"spd_inverse_{n}", [G], [out], ["G"], ["G_inverse"])
+
+
+@lru_cache(maxsize=None)
 def _lowrank_factor_row(n: int) -> ca.Function:
-    """One row of :func:`_lowrank_factor`: (M_j, u_j, d_j, damping) -> (M_{j+1}, [w_j; p_j])."""
-    M, u, d, damping = ca.SX.sym("M", n, n), ca.SX.sym("u", n), ca.SX.sym("d"), ca.SX.sym("damping")
+    """One row of :func:`_lowrank_factor`'s chain: (M_j, u_j, dl_j, blocked_j) -> (M_{j+1}, [w_j; c_j; blocked_j], pivot)
+    with ``dl_j = d_j + damping``; a row of the block (``blocked_j``) leaves ``M`` as it is (``w_j = 0``), and
+    ``c_j`` is its ``dl_j``, else the pivot ``p_j``."""
+    M, u, dl, blocked = ca.SX.sym("M", n, n), ca.SX.sym("u", n), ca.SX.sym("dl"), ca.SX.sym("blocked")
     v = ca.mtimes(M, u)
-    pivot2 = d + damping + ca.dot(u, v)
+    pivot2 = dl + ca.dot(u, v)
     p = ca.sqrt(ca.fmax(pivot2, _PIVOT_FLOOR))
-    w = ca.if_else(pivot2 > _PIVOT_FLOOR, v / p, ca.SX.zeros(n))
-    return ca.Function(f"lowrank_factor_row_{n}", [M, u, d, damping], [M - ca.mtimes(w, w.T), ca.vertcat(w, p)],
-                       ["M", "u", "d", "damping"], ["M_next", "F_col"])
+    w = ca.if_else(ca.logic_and(pivot2 > _PIVOT_FLOOR, ca.logic_not(blocked)), v / p, ca.SX.zeros(n))
+    column = ca.vertcat(w, ca.if_else(blocked, dl, p), blocked)
+    pivot = ca.if_else(blocked, ca.sqrt(dl), p)
+    return ca.Function(f"lowrank_factor_row_{n}", [M, u, dl, blocked], [M - ca.mtimes(w, w.T), column, pivot],
+                       ["M", "u", "dl", "blocked"], ["M_next", "F_col", "pivot"])
+
+
+def _block_weights(UT, dl):
+    """(which rows the block takes, ``1 / dl`` on them and 0 elsewhere), rows as columns of ``U^T``."""
+    norms = ca.sum1(UT * UT).T
+    blocked = dl > BLOCK_THRESHOLD * (1.0 + norms)
+    return blocked, ca.if_else(blocked, 1.0 / dl, type(dl).zeros(dl.numel()))
 
 
 @lru_cache(maxsize=None)
 def _lowrank_factor(m: int, n: int) -> ca.Function:
-    """(U^T, d, damping) -> (F, smallest pivot): the Cholesky factor of ``U U^T + diag(d) + damping I``.
+    """(U^T, d, damping) -> (F, smallest pivot): the factor of ``A = U U^T + diag(d) + damping I`` (``U`` is ``m x n``).
 
-    Row by row, as the dense factor runs: with ``M_0 = I``, ``v = M_j u_j``, the pivot is
-    ``p_j = sqrt(d_j + damping + u_j . v)`` and ``L[i, j] = u_i . w_j`` for ``i > j``, with
-    ``w_j = v / p_j`` and ``M_{j+1} = M_j - w_j w_j^T`` (``M_j`` is ``I`` less the part of the row
-    space that the rows before ``j`` took). The pivots are the dense factor's, the floor drops a
-    column as it does there. ``F`` holds ``[w_j; p_j]`` in column ``j``. C: ``rk_lowrank_factor``.
+    The rows whose ``dl_j = d_j + damping`` exceeds ``BLOCK_THRESHOLD (1 + |u_j|^2)`` (most rows, most of the
+    time: their slack keeps them off their bound) are eliminated first, as one block: Woodbury's identity needs
+    only ``G = I + sum_block u_j u_j^T / dl_j`` (``n x n``, ``G >= I``) and its inverse. The other rows (on or
+    near their bound, and the equality rows) then meet the Schur complement ``U_H G^{-1} U_H^T + diag(dl_H)``,
+    factored row by row as the dense factor runs: with ``M_0 = G^{-1}``, ``v = M_j u_j``, the pivot is
+    ``p_j = sqrt(dl_j + u_j . v)``, ``w_j = v / p_j`` and ``M_{j+1} = M_j - w_j w_j^T``; a pivot at or below the
+    floor drops its column as it does there. The block is ``m n^2`` independent multiply-adds instead of a chain
+    of ``m`` dependent rows; the chain is as long as the rows that are held.
+
+    ``F`` (``n + 2`` rows) holds ``[w_j; c_j; blocked_j]`` in column ``j < m`` (``c_j``: ``dl_j`` in the block,
+    else ``p_j``) and ``G^{-1}`` in its first ``n`` rows after them. The smallest pivot is the chain's smallest
+    and ``sqrt(dl_j)`` for the block's rows (a lower bound of their pivots, and at least ``sqrt(BLOCK_THRESHOLD)``):
+    the rank is lost only in the chain. C: ``rk_lowrank_factor``.
     """
     T = _definition_type(3 * m * n * n)
     UT, d, damping = T.sym("UT", n, m), T.sym("d", m), T.sym("damping")
+    dl = d + damping
+    blocked, weight = _block_weights(UT, dl)
+    G = T(ca.DM.eye(n)) + ca.mtimes(UT * ca.repmat(weight.T, n, 1), UT.T)
+    M0 = _spd_inverse(n)(G)
     row = _lowrank_factor_row(n)
-    M, columns = T(ca.DM.eye(n)), []
+    M, columns, pivots = M0, [], []
     for j in range(m):
-        M, column = row(M, UT[:, j], d[j], damping)
+        M, column, pivot = row(M, UT[:, j], dl[j], blocked[j])
         columns.append(column)
-    F = ca.horzcat(*columns)
-    return kernels.function("lowrank_factor", (m, n), [UT, d, damping], [F, ca.mmin(F[n, :])],
+        pivots.append(pivot)
+    F = ca.horzcat(*columns, ca.vertcat(M0, T.zeros(2, n)))
+    return kernels.function("lowrank_factor", (m, n), [UT, d, damping], [F, ca.mmin(ca.vertcat(*pivots))],
                             ["UT", "d", "damping"], ["F", "smallest_pivot"])
 
 
@@ -302,13 +365,15 @@ def _lowrank_substitution_row(n: int, k: int) -> ca.Function:
 def _lowrank_solve(m: int, n: int, k: int, project: bool) -> ca.Function:
     """(U^T, F, B) -> (X, U^T X) with ``(U U^T + diag(d) + damping I) X = B``, F from :func:`_lowrank_factor`.
 
-    Forward substitution ``y_j = (b_j - u_j . t) / p_j``, ``t += w_j y_j``; back substitution
-    ``x_j = (y_j - w_j . r) / p_j``, ``r += u_j x_j``, whose last ``r`` is ``U^T X``: ``4 m n k``
-    multiply-adds. ``project``: the inputs are ``(U^T, F, N_q, E N_s)`` and ``B = U N_q + E N_s``
-    (the projection's ``J N_prev``). C: ``rk_lowrank_solve``.
+    Block elimination: ``t = G^{-1} sum_block u_j b_j / dl_j``; the held rows' forward substitution
+    ``y_j = (b_j - u_j . s) / p_j``, ``s += w_j y_j`` from ``s = t``, and back substitution
+    ``x_j = (y_j - w_j . r) / p_j``, ``r += u_j x_j`` from ``r = 0``; then ``U^T X = t + G^{-1} r`` and the
+    block's rows ``x_j = (b_j - u_j . U^T X) / dl_j``. ``3 m n k + 2 n^2 k`` multiply-adds and ``4 n k`` a held
+    row. ``project``: the inputs are ``(U^T, F, N_q, E N_s)`` and ``B = U N_q + E N_s`` (the projection's
+    ``J N_prev``). C: ``rk_lowrank_solve``.
     """
     T = _definition_type(4 * m * n * k)
-    UT, F = T.sym("UT", n, m), T.sym("F", n + 1, m)
+    UT, F = T.sym("UT", n, m), T.sym("F", n + 2, m + n)
     if project:
         Nq, EN = T.sym("N_q", n, k), T.sym("EN", m, k)
         inputs, names = [UT, F, Nq, EN], ["UT", "F", "N_q", "EN"]
@@ -316,16 +381,22 @@ def _lowrank_solve(m: int, n: int, k: int, project: bool) -> ca.Function:
     else:
         B = T.sym("B", m, k)
         inputs, names = [UT, F, B], ["UT", "F", "B"]
+    blocked, c, M0 = F[n + 1, :m].T, F[n, :m].T, F[:n, m:]
+    weight = ca.if_else(blocked, 1.0 / c, T.zeros(m))
+    t = ca.mtimes(M0, ca.mtimes(UT, B * ca.repmat(weight, 1, k)))
     row = _lowrank_substitution_row(n, k)
-    t, ys = T.zeros(n, k), []
+    s, ys = t, []
     for j in range(m):
-        t, y = row(t, UT[:, j], F[:n, j], F[n, j], B[j, :])
+        s, y = row(s, UT[:, j], F[:n, j], c[j], B[j, :])
         ys.append(y)
     r, xs = T.zeros(n, k), [None] * m
     for j in reversed(range(m)):
-        r, xs[j] = row(r, F[:n, j], UT[:, j], F[n, j], ys[j])
+        held_u = ca.if_else(blocked[j], T.zeros(n), UT[:, j])
+        r, xs[j] = row(r, F[:n, j], held_u, c[j], ys[j])
+    UtX = t + ca.mtimes(M0, r)
+    X = ca.if_else(ca.repmat(blocked, 1, k), (B - ca.mtimes(UT.T, UtX)) * ca.repmat(weight, 1, k), ca.vertcat(*xs))
     return kernels.function("lowrank_project" if project else "lowrank_solve", (m, n, k), inputs,
-                            [ca.vertcat(*xs), r], names, ["X", "UtX"])
+                            [X, UtX], names, ["X", "UtX"])
 
 
 @lru_cache(maxsize=None)
@@ -368,6 +439,33 @@ def _if_changed(factor: ca.Function, rank_tol: float) -> ca.Function:
     fresh = ca.Function(f"refactored_{size}", inputs, [L, damping], names, ["L", "damping"])
     kept = ca.Function(f"kept_factor_{size}", inputs, [kept_L, kept_damping], names, ["L", "damping"])
     return ca.Function.if_else(f"if_changed_{size}", fresh, kept)
+
+
+# The low-rank form's products with the slack columns ``E`` (one entry per row and column) and the assembly of
+# ``J^T X = [U^T X; E^T X]`` around its kernels, as SX Functions: one multiply per entry, written straight
+# into the result. As MX, the products were CasADi's general sparse loop (a scatter and a gather through a
+# work vector) and the assembly a transpose, a concatenation and a transpose back: at 64 rows and 7 columns
+# the two were a fifth of the compiled step (``perf`` of the KUKA scene of ``benchmarks/qp_anchor.py``).
+@lru_cache(maxsize=None)
+def _slack_rows(key: tuple, n: int, k: int) -> ca.Function:
+    """(E, N) -> ``E N_s``, ``N_s`` the rows of ``N`` (``n`` joints, then the slacks) after its first ``n``."""
+    E = ca.SX.sym("E", _from_key(key))
+    N = ca.SX.sym("N", n + E.size2(), k)
+    return ca.Function(f"slack_rows_{E.size1()}_{n}_{k}", [E, N], [ca.densify(ca.mtimes(E, N[n:, :]))], ["E", "N"],
+                       ["EN"])
+
+
+@lru_cache(maxsize=None)
+def _row_space_share(key: tuple, n: int, k: int, project: bool) -> ca.Function:
+    """(E, U^T X, X) -> ``J^T X = [U^T X; E^T X]``; with ``project``, (E, U^T X, X, N) -> ``N - J^T X``."""
+    E = ca.SX.sym("E", _from_key(key))
+    UtX, X = ca.SX.sym("UtX", n, k), ca.SX.sym("X", E.size1(), k)
+    share = ca.vertcat(UtX, ca.densify(ca.mtimes(E.T, X)))
+    inputs, names = [E, UtX, X], ["E", "UtX", "X"]
+    if project:
+        N = ca.SX.sym("N", share.shape)
+        inputs, names, share = inputs + [N], names + ["N"], N - share
+    return ca.Function(f"row_space_share_{E.size1()}_{n}_{k}_{int(project)}", inputs, [share], names, ["out"])
 
 
 class CompactPseudoInverse:
@@ -421,17 +519,16 @@ class CompactPseudoInverse:
             return _apply(self._key, B.size2())(self.J, self._L, ca.densify(B))
         m, n = self.J.size1(), self._nq
         X, UtX = _lowrank_solve(m, n, B.size2(), False)(self._UT, self._L, ca.densify(B))
-        return ca.vertcat(UtX, ca.mtimes(self._E.T, X))
+        return _row_space_share(_key(self._E.sparsity()), n, B.size2(), False)(self._E, UtX, X)
 
     def project(self, N_prev: ca.MX) -> ca.MX:
         """``N_prev - J^+ J N_prev``."""
         if not self._lowrank:
             return _project(self._key, N_prev.size2())(self.J, self._L, N_prev)
         m, n = self.J.size1(), self._nq
-        N_s = N_prev[n:, :]
-        X, UtX = _lowrank_solve(m, n, N_prev.size2(), True)(self._UT, self._L, N_prev[:n, :],
-                                                               ca.densify(ca.mtimes(self._E, N_s)))
-        return N_prev - ca.vertcat(UtX, ca.mtimes(self._E.T, X))
+        k, key = N_prev.size2(), _key(self._E.sparsity())
+        X, UtX = _lowrank_solve(m, n, k, True)(self._UT, self._L, N_prev[:n, :], _slack_rows(key, n, k)(self._E, N_prev))
+        return _row_space_share(key, n, k, True)(self._E, UtX, X, N_prev)
 
 
 def _lower_product(A, B):

@@ -109,8 +109,23 @@ def test_lowrank_form_agrees_with_unrolled(m, n, zero):
         J = np.hstack([U, np.zeros((m, len(slack_rows)))])
         J[slack_rows, n + np.arange(len(slack_rows))] = e
         args = [U, e, null_space_svd(J + 1e-3 * rng.normal(size=J.shape), J.shape[1] - m), rng.normal(size=m)]
-        for a, b in zip(unrolled(*args), lowrank(*args)):
-            np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-9, atol=1e-10)
+        expected, got = [np.array(v) for v in unrolled(*args)], [np.array(v) for v in lowrank(*args)]
+        for i, (a, b) in enumerate(zip(expected, got)):
+            if i != 1:  # the smallest pivot is of the block-first order, below
+                np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-10)
+        d = np.zeros(m)
+        d[slack_rows] = e ** 2
+        assert got[1].item() == pytest.approx(_block_first_smallest_pivot(U, d), rel=1e-9)
+
+
+def _block_first_smallest_pivot(U, d):
+    """The low-rank factor's smallest pivot by its definition, from numpy's dense Cholesky: the block's rows
+    (``d_j > BLOCK_THRESHOLD (1 + |u_j|^2)``) first, each counted at ``sqrt(d_j)``, then the held rows' pivots."""
+    blocked = d > compact.BLOCK_THRESHOLD * (1.0 + np.sum(U * U, axis=1))
+    order = np.r_[np.flatnonzero(blocked), np.flatnonzero(~blocked)]
+    A = (U @ U.T + np.diag(d))[np.ix_(order, order)]
+    pivots = np.diag(np.linalg.cholesky(A))[blocked.sum():]
+    return min(np.sqrt(d[blocked]).min(initial=np.inf), pivots.min(initial=np.inf))
 
 
 @pytest.mark.parametrize("project", [False, True])

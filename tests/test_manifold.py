@@ -160,12 +160,21 @@ def test_compact_form_equals_unrolled_form(system, slack):
         assert (a.name_in(), a.name_out()) == (b.name_in(), b.name_out()), name
         assert [a.size_in(i) for i in range(a.n_in())] == [b.size_in(i) for i in range(b.n_in())], name
         assert [a.size_out(i) for i in range(a.n_out())] == [b.size_out(i) for i in range(b.n_out())], name
+    # The low-rank factor eliminates the rows with room first (compact._lowrank_factor), so its smallest pivot is
+    # that order's (test_compact.py checks it against numpy): a held row's pivot then has more rows eliminated
+    # before it, so it is never above the dense factor's smallest unless both are above the block's floor.
+    pivot_order_differs = forms["compact"].n_rows > 3 * forms["compact"].nq
+    assert pivot_order_differs == (system == "many3")
     rng = np.random.default_rng(7)
     for state in _states(forms["unrolled"], q0, x0, p0, rng):
         for name in MAPS + ("manifold_jacobian", "constraint_rows", "viability_rows", "manifold_constraint"):
             a, b = unrolled[name], compact[name]
             got_a, got_b = a.call({k: state[k] for k in a.name_in()}), b.call({k: state[k] for k in b.name_in()})
             for out in a.name_out():
+                if out == "smallest_pivot" and pivot_order_differs:
+                    floor = np.sqrt(ro.compact.BLOCK_THRESHOLD)
+                    assert float(got_b[out]) <= float(got_a[out]) * (1 + 1e-12) or float(got_b[out]) >= floor
+                    continue
                 np.testing.assert_allclose(np.array(got_b[out]), np.array(got_a[out]), rtol=1e-10, atol=1e-10,
                                            err_msg=f"{name}:{out}")
 

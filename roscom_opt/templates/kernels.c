@@ -150,26 +150,92 @@ RK_INLINE casadi_real rk_defect(const casadi_real* g, long k) {
   return defect;
 }
 
+#define RK_BLOCK 1e-4 /* roscom_opt.compact.BLOCK_THRESHOLD */
+
+/* g^{-1} for symmetric g >= I (n x n, column-major), as roscom_opt.compact._spd_inverse: the Cholesky
+ * factor R (every pivot at least 1), Z = R^{-1}, then Z^T Z, formed on and below the diagonal and mirrored. */
+RK_INLINE void rk_spd_inverse(const casadi_real* g, casadi_real* out, long n, casadi_real* r, casadi_real* z) {
+  long i, j, a, c;
+  for (j = 0; j < n; ++j) {
+    casadi_real acc = g[j * n + j];
+    for (a = 0; a < j; ++a) acc = acc - r[a * n + j] * r[a * n + j];
+    r[j * n + j] = sqrt(acc);
+    for (i = j + 1; i < n; ++i) {
+      acc = g[j * n + i];
+      for (a = 0; a < j; ++a) acc = acc - r[a * n + i] * r[a * n + j];
+      r[j * n + i] = acc / r[j * n + j];
+    }
+  }
+  for (c = 0; c < n; ++c) {
+    z[c * n + c] = 1.0 / r[c * n + c];
+    for (i = c + 1; i < n; ++i) {
+      casadi_real acc = r[c * n + i] * z[c * n + c];
+      for (a = c + 1; a < i; ++a) acc = acc + r[a * n + i] * z[c * n + a];
+      z[c * n + i] = -acc / r[i * n + i];
+    }
+  }
+  for (j = 0; j < n; ++j)
+    for (i = j; i < n; ++i) {
+      casadi_real acc = z[i * n + i] * z[j * n + i];
+      for (a = i + 1; a < n; ++a) acc = acc + z[i * n + a] * z[j * n + a];
+      out[j * n + i] = out[i * n + j] = acc;
+    }
+}
+
 /* @lowrank_factor
- * (U^T, d, damping) -> (F, smallest pivot): the factor of A = U U^T + diag(d) + damping I (U is
- * m x n) in the order of its rows. The Cholesky factor of A is L[i][j] = u_i . w_j (i > j) with
- * pivots p_j, where M_0 = I, v_j = M_j u_j, p_j^2 = d_j + damping + u_j . v_j, w_j = v_j / p_j and
- * M_{j+1} = M_j - w_j w_j^T: m n^2 multiply-adds instead of m^3 / 6. A pivot at or below the floor
- * drops its column (w_j = 0), as the semi-definite Cholesky does. F holds [w_j; 1 / p_j] in column j
- * (the definition holds p_j: F is only passed from this kernel to the solves, which multiply). */
+ * (U^T, d, damping) -> (F, smallest pivot): the factor of A = U U^T + diag(d) + damping I (U is m x n,
+ * roscom_opt.compact._lowrank_factor). With dl_j = d_j + damping, the rows where dl_j > RK_BLOCK (1 + |u_j|^2)
+ * form the block: G = I + sum u_j u_j^T / dl_j, then M_0 = G^{-1} (rk_spd_inverse). The others are held,
+ * factored in order: v_j = M_j u_j, p_j^2 = dl_j + u_j . v_j, w_j = v_j / p_j, M_{j+1} = M_j - w_j w_j^T; a
+ * pivot at or below the floor drops its column (w_j = 0), as the semi-definite Cholesky does. F holds
+ * [w_j; c_j; blocked_j] in column j < m, c_j = 1 / dl_j in the block and 1 / p_j elsewhere (the definition
+ * holds dl_j and p_j: F is only passed from this kernel to the solves, which multiply), and G^{-1} after.
+ * The block's rows are independent multiply-adds, m n^2 of them; only the held rows are a chain. */
 RK_CLONES static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_real** res) {
-  enum { m = RK_M, n = RK_N };
-  casadi_real z0[n * m], z1[m], M[n * n], f0[(n + 1) * m], smallest = 0.0;
+  enum { m = RK_M, n = RK_N, h = n + 2 };
+  casadi_real z0[n * m], z1[m], G[n * n], M[n * n], R[n * n], Z[n * n], f0[h * (m + n)], smallest = 0.0;
   const casadi_real* ut = rk_input(arg[0], z0, n * m);
   const casadi_real* d = rk_input(arg[1], z1, m);
   casadi_real damping = arg[2] ? arg[2][0] : 0.0;
   casadi_real* f = res[0] ? res[0] : f0;
+  casadi_real* m0 = f + (long)m * h; /* G^{-1}'s columns, h apart */
   int i, a, j;
-  for (i = 0; i < n * n; ++i) M[i] = 0.0;
-  for (i = 0; i < n; ++i) M[i * n + i] = 1.0;
+  for (i = 0; i < n * n; ++i) G[i] = 0.0;
+  for (i = 0; i < n; ++i) G[i * n + i] = 1.0;
   for (j = 0; j < m; ++j) {
     const casadi_real* u = ut + (long)j * n;
-    casadi_real w[n], uv = 0.0, pivot2, p;
+    casadi_real* col = f + (long)j * h;
+    casadi_real dl = d[j] + damping, norm = 0.0;
+    RK_UNROLL
+    for (i = 0; i < n; ++i) norm += u[i] * u[i];
+    col[n + 1] = dl > RK_BLOCK * (1.0 + norm);
+    if (col[n + 1] != 0.0) {
+      casadi_real weight = 1.0 / dl;
+      RK_UNROLL
+      for (i = 0; i < n; ++i) col[i] = 0.0;
+      col[n] = weight;
+      RK_UNROLL
+      for (a = 0; a < n; ++a) {
+        RK_UNROLL
+        for (i = 0; i < n; ++i) G[a * n + i] += u[i] * weight * u[a];
+      }
+    }
+  }
+  rk_spd_inverse(G, M, n, R, Z);
+  for (a = 0; a < n; ++a) {
+    RK_UNROLL
+    for (i = 0; i < n; ++i) m0[(long)a * h + i] = M[a * n + i];
+    m0[(long)a * h + n] = m0[(long)a * h + n + 1] = 0.0;
+  }
+  for (j = 0; j < m; ++j) {
+    const casadi_real* u = ut + (long)j * n;
+    casadi_real* col = f + (long)j * h;
+    casadi_real dl = d[j] + damping, w[n], uv = 0.0, pivot2, p;
+    if (col[n + 1] != 0.0) {
+      p = sqrt(dl);
+      smallest = j ? fmin(smallest, p) : p;
+      continue;
+    }
     RK_UNROLL
     for (i = 0; i < n; ++i) w[i] = 0.0;
     RK_UNROLL
@@ -179,7 +245,7 @@ RK_CLONES static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_
     }
     RK_UNROLL
     for (i = 0; i < n; ++i) uv += u[i] * w[i];
-    pivot2 = d[j] + damping + uv;
+    pivot2 = dl + uv;
     p = sqrt(fmax(pivot2, RK_PIVOT_FLOOR));
     if (pivot2 > RK_PIVOT_FLOOR) {
       RK_UNROLL
@@ -194,8 +260,8 @@ RK_CLONES static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_
       for (i = 0; i < n; ++i) w[i] = 0.0;
     }
     RK_UNROLL
-    for (i = 0; i < n; ++i) f[(long)j * (n + 1) + i] = w[i];
-    f[(long)j * (n + 1) + n] = 1.0 / p;
+    for (i = 0; i < n; ++i) col[i] = w[i];
+    col[n] = 1.0 / p;
     smallest = j ? fmin(smallest, p) : p;
   }
   if (res[1]) res[1][0] = smallest;
@@ -203,108 +269,127 @@ RK_CLONES static int rk_lowrank_factor_RK_SIZES(const casadi_real** arg, casadi_
 }
 
 /* @lowrank_solve
- * (U^T, F, B) -> (X, U^T X) with A X = B, F from the factor: forward substitution
- * y_j = (b_j - u_j . t) / p_j, t += w_j y_j; back substitution x_j = (y_j - w_j . r) / p_j,
- * r += u_j x_j, whose final r is U^T X: 4 m n k multiply-adds. With RK_PROJECT, the inputs are
- * (U^T, F, N_q, E N_s) and B = U N_q + E N_s (the projection's J N_prev). t and r are held n x k
- * row by row (k contiguous), so the columns of B are swept together.
- * Each row looks one row ahead: u_j . t is taken before t holds the previous row's w_{j-1} y_{j-1},
- * and that row's share is added as l_j y_{j-1}, with l_j = u_j . w_{j-1} = L[j][j-1] (the same l_{j+1}
- * serves the back substitution). The dot product then runs while the previous row is still being
- * solved, and a row waits on the one before it for a multiply-add and a multiply instead of a whole
- * dot product: with one column (the chord's solves) the rows are a latency-bound chain. With four
- * columns or more the columns keep the core busy instead, and one sum per column is faster. */
+ * (U^T, F, B) -> (X, U^T X) with A X = B, F from the factor (roscom_opt.compact._lowrank_solve): block
+ * elimination, t = G^{-1} sum_block u_j b_j / dl_j; the held rows' forward substitution
+ * y_j = (b_j - u_j . s) / p_j, s += w_j y_j from s = t, and back substitution x_j = (y_j - w_j . r) / p_j,
+ * r += u_j x_j from r = 0; U^T X = t + G^{-1} r; the block's rows x_j = (b_j - u_j . U^T X) / dl_j.
+ * With RK_PROJECT, the inputs are (U^T, F, N_q, E N_s) and B = U N_q + E N_s (the projection's J N_prev).
+ * s, r and the block's sums are held n x k row by row (k contiguous), so the columns of B are swept
+ * together; the rows of the block are independent, and only the held rows wait on each other. */
 RK_CLONES static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_real** res) {
-  enum { m = RK_M, n = RK_N, k = RK_K, project = RK_PROJECT };
-  casadi_real z0[n * m], z1[(n + 1) * m], z2[m * k], z3[n * k], x0[m * k], t[n * k], r[n * k];
-  casadi_real ahead[m], prev[k];
+  enum { m = RK_M, n = RK_N, k = RK_K, project = RK_PROJECT, h = n + 2 };
+  casadi_real z0[n * m], z1[h * (m + n)], z2[m * k], z3[n * k], x0[m * k], bb[m * k], acc[n * k], t[n * k];
+  casadi_real s[n * k], r[n * k], g[n * k];
   const casadi_real* ut = rk_input(arg[0], z0, n * m);
-  const casadi_real* f = rk_input(arg[1], z1, (n + 1) * m);
+  const casadi_real* f = rk_input(arg[1], z1, h * (m + n));
   const casadi_real* b = rk_input(arg[project ? 3 : 2], z2, m * k);
   const casadi_real* nq = project ? rk_input(arg[2], z3, n * k) : 0;
+  const casadi_real* m0 = f + (long)m * h;
   casadi_real* x = res[0] ? res[0] : x0;
-  int i, j, c;
-  for (i = 0; i < n * k; ++i) t[i] = r[i] = 0.0;
-  for (j = 0; j < m; ++j) { /* t holds rows 0 .. j-2 */
-    const casadi_real *u = ut + (long)j * n, *w = f + (long)j * (n + 1);
-    casadi_real acc[k], odd[k];
+  int i, a, j, c, held[m], n_held = 0;
+  for (j = 0; j < m; ++j) { /* B's rows, k contiguous */
+    const casadi_real* u = ut + (long)j * n;
     RK_UNROLL
-    for (c = 0; c < k; ++c) {
-      acc[c] = b[(long)c * m + j];
-      odd[c] = 0.0;
-    }
+    for (c = 0; c < k; ++c) bb[j * k + c] = b[(long)c * m + j];
     if (project) {
       RK_UNROLL
       for (c = 0; c < k; ++c) {
+        casadi_real sum = 0.0;
         RK_UNROLL
-        for (i = 0; i < n; ++i) acc[c] += u[i] * nq[c * n + i];
+        for (i = 0; i < n; ++i) sum += u[i] * nq[c * n + i];
+        bb[j * k + c] += sum;
       }
     }
-    RK_UNROLL
-    for (i = 0; i < n; ++i) { /* with few columns, two partial sums halve the dot product's chain */
-      casadi_real* part = k < 4 && i % 2 ? odd : acc;
-      RK_UNROLL
-      for (c = 0; c < k; ++c) part[c] -= u[i] * t[i * k + c];
-    }
-    if (j) {
-      const casadi_real* w_prev = w - (n + 1);
-      casadi_real l = 0.0;
-      RK_UNROLL
-      for (i = 0; i < n; ++i) l += u[i] * w_prev[i];
-      ahead[j] = l;
-      RK_UNROLL
-      for (c = 0; c < k; ++c) acc[c] = (acc[c] + odd[c] - l * prev[c]) * w[n];
-      RK_UNROLL
-      for (i = 0; i < n; ++i) {
-        RK_UNROLL
-        for (c = 0; c < k; ++c) t[i * k + c] += w_prev[i] * prev[c];
-      }
-    } else {
-      RK_UNROLL
-      for (c = 0; c < k; ++c) acc[c] = (acc[c] + odd[c]) * w[n];
-    }
-    RK_UNROLL
-    for (c = 0; c < k; ++c) x[(long)c * m + j] = prev[c] = acc[c];
   }
-  for (j = m - 1; j >= 0; --j) { /* r holds rows j+2 .. m-1 */
-    const casadi_real* w = f + (long)j * (n + 1);
-    casadi_real acc[k], odd[k];
-    RK_UNROLL
-    for (c = 0; c < k; ++c) {
-      acc[c] = x[(long)c * m + j];
-      odd[c] = 0.0;
+  for (i = 0; i < n * k; ++i) acc[i] = r[i] = 0.0;
+  for (j = 0; j < m; ++j) {
+    const casadi_real *u = ut + (long)j * n, *col = f + (long)j * h;
+    casadi_real q[k];
+    if (col[n + 1] == 0.0) {
+      held[n_held++] = j;
+      continue;
     }
+    RK_UNROLL
+    for (c = 0; c < k; ++c) q[c] = bb[j * k + c] * col[n];
     RK_UNROLL
     for (i = 0; i < n; ++i) {
-      casadi_real* part = k < 4 && i % 2 ? odd : acc;
       RK_UNROLL
-      for (c = 0; c < k; ++c) part[c] -= w[i] * r[i * k + c];
+      for (c = 0; c < k; ++c) acc[i * k + c] += u[i] * q[c];
     }
-    if (j + 1 < m) {
-      const casadi_real* u_next = ut + (long)(j + 1) * n;
-      casadi_real l = ahead[j + 1];
-      RK_UNROLL
-      for (c = 0; c < k; ++c) acc[c] = (acc[c] + odd[c] - l * prev[c]) * w[n];
-      RK_UNROLL
-      for (i = 0; i < n; ++i) {
-        RK_UNROLL
-        for (c = 0; c < k; ++c) r[i * k + c] += u_next[i] * prev[c];
-      }
-    } else {
-      RK_UNROLL
-      for (c = 0; c < k; ++c) acc[c] = (acc[c] + odd[c]) * w[n];
-    }
-    RK_UNROLL
-    for (c = 0; c < k; ++c) x[(long)c * m + j] = prev[c] = acc[c];
   }
-  RK_UNROLL
-  for (i = 0; i < n; ++i) { /* the first row's share */
+  for (i = 0; i < n * k; ++i) t[i] = 0.0; /* t = G^{-1} acc */
+  for (a = 0; a < n; ++a) {
     RK_UNROLL
-    for (c = 0; c < k; ++c) r[i * k + c] += ut[i] * prev[c];
+    for (i = 0; i < n; ++i) {
+      casadi_real mia = m0[(long)a * h + i];
+      RK_UNROLL
+      for (c = 0; c < k; ++c) t[i * k + c] += mia * acc[a * k + c];
+    }
+  }
+  for (i = 0; i < n * k; ++i) s[i] = t[i];
+  for (a = 0; a < n_held; ++a) { /* forward over the held rows; y_j kept in x */
+    const casadi_real *u = ut + (long)held[a] * n, *w = f + (long)held[a] * h;
+    casadi_real y[k];
+    RK_UNROLL
+    for (c = 0; c < k; ++c) y[c] = bb[held[a] * k + c];
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) y[c] -= u[i] * s[i * k + c];
+    }
+    RK_UNROLL
+    for (c = 0; c < k; ++c) x[(long)c * m + held[a]] = y[c] = y[c] * w[n];
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) s[i * k + c] += w[i] * y[c];
+    }
+  }
+  for (a = n_held - 1; a >= 0; --a) { /* back over the held rows */
+    const casadi_real *u = ut + (long)held[a] * n, *w = f + (long)held[a] * h;
+    casadi_real y[k];
+    RK_UNROLL
+    for (c = 0; c < k; ++c) y[c] = x[(long)c * m + held[a]];
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) y[c] -= w[i] * r[i * k + c];
+    }
+    RK_UNROLL
+    for (c = 0; c < k; ++c) x[(long)c * m + held[a]] = y[c] = y[c] * w[n];
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) r[i * k + c] += u[i] * y[c];
+    }
+  }
+  for (i = 0; i < n * k; ++i) g[i] = 0.0; /* U^T X = t + G^{-1} r */
+  for (a = 0; a < n; ++a) {
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      casadi_real mia = m0[(long)a * h + i];
+      RK_UNROLL
+      for (c = 0; c < k; ++c) g[i * k + c] += mia * r[a * k + c];
+    }
+  }
+  for (i = 0; i < n * k; ++i) g[i] = t[i] + g[i];
+  for (j = 0; j < m; ++j) { /* the block's rows */
+    const casadi_real *u = ut + (long)j * n, *col = f + (long)j * h;
+    casadi_real y[k];
+    if (col[n + 1] == 0.0) continue;
+    RK_UNROLL
+    for (c = 0; c < k; ++c) y[c] = bb[j * k + c];
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      RK_UNROLL
+      for (c = 0; c < k; ++c) y[c] -= u[i] * g[i * k + c];
+    }
+    RK_UNROLL
+    for (c = 0; c < k; ++c) x[(long)c * m + j] = y[c] * col[n];
   }
   if (res[1])
     for (c = 0; c < k; ++c)
-      for (i = 0; i < n; ++i) res[1][c * n + i] = r[i * k + c];
+      for (i = 0; i < n; ++i) res[1][c * n + i] = g[i * k + c];
   return 0;
 }
 
