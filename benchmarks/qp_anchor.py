@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import runpy
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the dgemm anchor is single-threaded, as the step is
 
@@ -66,37 +67,14 @@ DT, V_MAX, K_C = 0.01, 1.5, 10.0
 # The anchors, by the module each needs; one that is not installed is left out and said so.
 SOLVERS = {"daqp": "daqp", "proxqp": "proxsuite", "osqp": "osqp"}
 SYSTEMS = "kuka64,kuka100,minitaur40,50x10,7x35,arm7,circle"
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 # ----- systems -----------------------------------------------------------------------------
 
-def kuka_manifold(n_spheres: int, table: bool, n_points: int = 5, seed: int = 0):
-    """The iiwa's link origins kept out of spheres (measured with 5 mm noise), its joints inside 95% of their range."""
-    import pybullet_data
-    arm = ro.UrdfChain.from_urdf(f"{pybullet_data.getDataPath()}/kuka_iiwa/model.urdf",
-                                 base_link="lbr_iiwa_link_0", tip_link="lbr_iiwa_link_7")
-    q = ca.SX.sym("q", arm.n_joints)
-    q0 = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0])
-    links = [f"lbr_iiwa_link_{i}" for i in range(8 - n_points, 8)]
-    points = [arm.frame_position(q, link) for link in links]
-    at_home = [np.array(v).ravel() for v in ca.Function("p", [q], points)(q0)]
-    rng = np.random.default_rng(seed)
-    spheres = []
-    while len(spheres) < n_spheres:  # clutter around the arm, none closer than 15 cm to a link point at home
-        centre, radius = rng.uniform([-0.8, -0.8, 0.0], [0.8, 0.8, 1.4]), rng.uniform(0.05, 0.15)
-        if min(np.linalg.norm(centre - p) for p in at_home) > radius + 0.15:
-            spheres.append((centre, radius))
-    cs = ro.ConstraintSet(q)
-    noise = ro.Gaussian(0.0, 0.005)
-    for i, point in enumerate(points):
-        for j, (centre, radius) in enumerate(spheres):
-            cs.add_inequality(f"{links[i]}_sphere{j}", radius - ca.norm_2(point - ca.DM(centre)), noise=noise)
-    lo, hi = arm.position_limits
-    for i, name in enumerate(arm.joint_names):
-        cs.add_inequality(f"{name}_upper", q[i] - 0.95 * hi[i])
-        cs.add_inequality(f"{name}_lower", 0.95 * lo[i] - q[i])
-    if table:
-        cs.add_inequality("flange_above_table", 0.1 - points[-1][2], noise=noise)
+def kuka_manifold(n_spheres: int, table: bool):
+    """The iiwa among spheres (``examples/kuka_clutter.py``), tightened as the benchmark runs it."""
+    cs, q0 = runpy.run_path(str(EXAMPLES / "kuka_clutter.py"))["scene"](n_spheres, table)
     return cs.tighten(0.99, "cvar"), q0
 
 

@@ -109,6 +109,16 @@ def test_verify_system_certifies_a_users_file():
     assert all(r.nominal_violations == 0 for r in reports.values())
 
 
+def test_verify_system_certifies_the_cluttered_arm_in_its_low_rank_form():
+    """Issue 19's scene (64 rows on 7 joints, ``J J^T`` in its low-rank form) under the worst-case policy."""
+    from roscom_opt import compact
+    system = load_system(EXAMPLE.with_name("kuka_clutter.py"))
+    assert system.manifold.resolved_map_form == "compact" and compact.lowrank(system.manifold.n_rows, system.manifold.nq)
+    reports = verify_system(system, policy="boundary", steps=2000, seed=0)
+    assert len(reports) == 64 and all(r.kept for r in reports)
+    assert all(r.nominal_violations == 0 for r in reports)
+
+
 def test_the_euler_map_lets_the_nominal_rows_drift_past_their_bounds():
     system = load_system(EXAMPLE)
     reports = verify_system(system, policy="boundary", steps=3000, seed=0, discretisation="euler")
