@@ -60,7 +60,7 @@ BLOCK_THRESHOLD = 1e-4
 def thresholds() -> tuple[int, ...]:
     """The size limits that choose this module's code; a built map's cache key must hold them."""
     return (STEP_UNROLLED_MAX, KERNEL_UNROLLED_MAX, POLAR_UNROLLED_MAX, LOWRANK_ROWS_PER_JOINT, DEFINITION_UNROLLED_MAX,
-            BLOCK_THRESHOLD)
+            BLOCK_THRESHOLD, SLACK_PRODUCT_UNROLLED_MAX)
 
 
 def _step_type(multiply_adds: int):
@@ -261,35 +261,24 @@ def _definition_type(instructions: int):
 
 @lru_cache(maxsize=None)
 def _spd_inverse(n: int) -> ca.Function:
-    """(G) -> G^{-1} for symmetric ``G >= I``: its Cholesky factor ``R``, ``Z = R^{-1}``, then ``Z^T Z`` (lower
-    triangle, mirrored). No pivot floor: every pivot is at least 1. C: ``rk_spd_inverse``, the same loops."""
+    """(G) -> G^{-1} for symmetric ``G >= I``: its lower Cholesky factor ``R``, ``Z = R^{-1}``, then ``Z^T Z`` (lower
+    triangle, mirrored); every sum a dot product in index order. No pivot floor: every pivot is at least 1.
+    C: ``rk_spd_inverse``, the same loops."""
     G = ca.SX.sym("G", n, n)
-    R = [[None] * n for _ in range(n)]
+    R = ca.SX.zeros(n, n)
     for j in range(n):
-        acc = G[j, j]
-        for a in range(j):
-            acc = acc - R[j][a] * R[j][a]
-        R[j][j] = ca.sqrt(acc)
+        R[j, j] = ca.sqrt(G[j, j] - ca.dot(R[j, :j], R[j, :j])) if j else ca.sqrt(G[0, 0])
         for i in range(j + 1, n):
-            acc = G[i, j]
-            for a in range(j):
-                acc = acc - R[i][a] * R[j][a]
-            R[i][j] = acc / R[j][j]
-    Z = [[None] * n for _ in range(n)]
+            R[i, j] = ((G[i, j] - ca.dot(R[i, :j], R[j, :j])) if j else G[i, 0]) / R[j, j]
+    Z = ca.SX.zeros(n, n)
     for c in range(n):
-        Z[c][c] = 1.0 / R[c][c]
+        Z[c, c] = 1.0 / R[c, c]
         for i in range(c + 1, n):
-            acc = R[i][c] * Z[c][c]
-            for a in range(c + 1, i):
-                acc = acc + R[i][a] * Z[a][c]
-            Z[i][c] = -acc / R[i][i]
+            Z[i, c] = -ca.dot(R[i, c:i], Z[c:i, c].T) / R[i, i]
     out = ca.SX.zeros(n, n)
     for j in range(n):
         for i in range(j, n):
-            acc = Z[i][i] * Z[i][j]
-            for a in range(i + 1, n):
-                acc = acc + Z[a][i] * Z[a][j]
-            out[i, j] = out[j, i] = acc
+            out[i, j] = out[j, i] = ca.dot(Z[i:, i], Z[i:, j])
     return ca.Function(f"spd_inverse_{n}", [G], [out], ["G"], ["G_inverse"])
 
 
@@ -442,10 +431,13 @@ def _if_changed(factor: ca.Function, rank_tol: float) -> ca.Function:
 
 
 # The low-rank form's products with the slack columns ``E`` (one entry per row and column) and the assembly of
-# ``J^T X = [U^T X; E^T X]`` around its kernels, as SX Functions: one multiply per entry, written straight
-# into the result. As MX, the products were CasADi's general sparse loop (a scatter and a gather through a
-# work vector) and the assembly a transpose, a concatenation and a transpose back: at 64 rows and 7 columns
-# the two were a fifth of the compiled step (``perf`` of the KUKA scene of ``benchmarks/qp_anchor.py``).
+# ``J^T X = [U^T X; E^T X]`` around its kernels, as SX Functions of at most this many products: one multiply
+# per entry, written straight into the result. As MX, the products are CasADi's general sparse loop (a scatter
+# and a gather through a work vector) and the assembly a transpose, a concatenation and a transpose back: at
+# 64 rows and 7 columns the two were a fifth of the compiled step (``perf`` of the KUKA scene of
+# ``benchmarks/qp_anchor.py``). Larger, they stay MX: as SX, 50 joints x 100 rows' basis (100 x 50 products, a
+# 35000-line Function) had not compiled after 15 minutes at -O2.
+SLACK_PRODUCT_UNROLLED_MAX = 2000
 @lru_cache(maxsize=None)
 def _slack_rows(key: tuple, n: int, k: int) -> ca.Function:
     """(E, N) -> ``E N_s``, ``N_s`` the rows of ``N`` (``n`` joints, then the slacks) after its first ``n``."""
@@ -519,6 +511,8 @@ class CompactPseudoInverse:
             return _apply(self._key, B.size2())(self.J, self._L, ca.densify(B))
         m, n = self.J.size1(), self._nq
         X, UtX = _lowrank_solve(m, n, B.size2(), False)(self._UT, self._L, ca.densify(B))
+        if self._E.nnz() * B.size2() > SLACK_PRODUCT_UNROLLED_MAX:
+            return ca.vertcat(UtX, ca.mtimes(self._E.T, X))
         return _row_space_share(_key(self._E.sparsity()), n, B.size2(), False)(self._E, UtX, X)
 
     def project(self, N_prev: ca.MX) -> ca.MX:
@@ -527,7 +521,11 @@ class CompactPseudoInverse:
             return _project(self._key, N_prev.size2())(self.J, self._L, N_prev)
         m, n = self.J.size1(), self._nq
         k, key = N_prev.size2(), _key(self._E.sparsity())
-        X, UtX = _lowrank_solve(m, n, k, True)(self._UT, self._L, N_prev[:n, :], _slack_rows(key, n, k)(self._E, N_prev))
+        solve = _lowrank_solve(m, n, k, True)
+        if self._E.nnz() * k > SLACK_PRODUCT_UNROLLED_MAX:
+            X, UtX = solve(self._UT, self._L, N_prev[:n, :], ca.densify(ca.mtimes(self._E, N_prev[n:, :])))
+            return N_prev - ca.vertcat(UtX, ca.mtimes(self._E.T, X))
+        X, UtX = solve(self._UT, self._L, N_prev[:n, :], _slack_rows(key, n, k)(self._E, N_prev))
         return _row_space_share(key, n, k, True)(self._E, UtX, X, N_prev)
 
 

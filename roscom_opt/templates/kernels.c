@@ -153,32 +153,33 @@ RK_INLINE casadi_real rk_defect(const casadi_real* g, long k) {
 #define RK_BLOCK 1e-4 /* roscom_opt.compact.BLOCK_THRESHOLD */
 
 /* g^{-1} for symmetric g >= I (n x n, column-major), as roscom_opt.compact._spd_inverse: the Cholesky
- * factor R (every pivot at least 1), Z = R^{-1}, then Z^T Z, formed on and below the diagonal and mirrored. */
+ * factor R (every pivot at least 1), Z = R^{-1}, then Z^T Z, formed on and below the diagonal and mirrored;
+ * every sum a dot product in index order, as the definition's. */
 RK_INLINE void rk_spd_inverse(const casadi_real* g, casadi_real* out, long n, casadi_real* r, casadi_real* z) {
   long i, j, a, c;
   for (j = 0; j < n; ++j) {
-    casadi_real acc = g[j * n + j];
-    for (a = 0; a < j; ++a) acc = acc - r[a * n + j] * r[a * n + j];
-    r[j * n + j] = sqrt(acc);
+    casadi_real dot = 0.0;
+    for (a = 0; a < j; ++a) dot += r[a * n + j] * r[a * n + j];
+    r[j * n + j] = sqrt(g[j * n + j] - dot);
     for (i = j + 1; i < n; ++i) {
-      acc = g[j * n + i];
-      for (a = 0; a < j; ++a) acc = acc - r[a * n + i] * r[a * n + j];
-      r[j * n + i] = acc / r[j * n + j];
+      dot = 0.0;
+      for (a = 0; a < j; ++a) dot += r[a * n + i] * r[a * n + j];
+      r[j * n + i] = (g[j * n + i] - dot) / r[j * n + j];
     }
   }
   for (c = 0; c < n; ++c) {
     z[c * n + c] = 1.0 / r[c * n + c];
     for (i = c + 1; i < n; ++i) {
-      casadi_real acc = r[c * n + i] * z[c * n + c];
-      for (a = c + 1; a < i; ++a) acc = acc + r[a * n + i] * z[c * n + a];
-      z[c * n + i] = -acc / r[i * n + i];
+      casadi_real dot = 0.0;
+      for (a = c; a < i; ++a) dot += r[a * n + i] * z[c * n + a];
+      z[c * n + i] = -dot / r[i * n + i];
     }
   }
   for (j = 0; j < n; ++j)
     for (i = j; i < n; ++i) {
-      casadi_real acc = z[i * n + i] * z[j * n + i];
-      for (a = i + 1; a < n; ++a) acc = acc + z[i * n + a] * z[j * n + a];
-      out[j * n + i] = out[i * n + j] = acc;
+      casadi_real dot = 0.0;
+      for (a = i; a < n; ++a) dot += z[i * n + a] * z[j * n + a];
+      out[j * n + i] = out[i * n + j] = dot;
     }
 }
 
