@@ -136,6 +136,15 @@ def multiply_adds(m) -> int:
     return 2 * factor + (1 + CHORD_ITERATIONS + k) * column + polar
 
 
+def held_rows(m, out) -> int:
+    """The rows a step's low-rank factor holds out of its block (``compact._lowrank_factor``: ``d_j`` at most
+    ``BLOCK_THRESHOLD (1 + |u_j|^2)``, ``d_j = h'(s_j)^2``, 0 on rows without a slack), undamped."""
+    J = out["J_q"].reshape(m.nq, m.n_rows).T
+    d = np.zeros(m.n_rows)
+    d[[i for i, r in enumerate(m.rows) if r.has_slack]] = np.asarray(m.slack.dh(out["s_sync"]), dtype=float).ravel() ** 2
+    return int(np.sum(d <= getattr(compact, "BLOCK_THRESHOLD", np.inf) * (1.0 + np.sum(J * J, axis=1))))
+
+
 # ----- the QP filters ------------------------------------------------------------------------
 
 class Filters:
@@ -229,12 +238,14 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
     # the acceleration layer is held at rest, so neither plant follows its own prediction.
     warnings.simplefilter("ignore", ro.errors.PlantMismatchWarning)
     history = []  # (action, state, the QP's data) of every step, replayed below for the times alone
+    held = []  # per step, the rows the low-rank factor holds out of its block
     for i in range(steps):
         alpha = rng.uniform(-1, 1, layer.action_dim)
         t = clock()
         u = layer.command(alpha, q)
         times["command"][i] = clock() - t
         out = layer.outputs
+        held.append(held_rows(m, out))
         J = out["J_q"].reshape(m.nq, m.n_rows).T.copy()
         data = filters.data(J, out["g_rows"].copy(), rng.uniform(-V_MAX, V_MAX, m.nq))
         history.append((alpha, q, data))
@@ -274,6 +285,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
     times.update(alone)
     result = {k: stats(v / 1e3) for k, v in times.items()}
     macs = multiply_adds(m)
+    result.update(held_rows_max=max(held), held_rows_mean=float(np.mean(held)))
     result.update(rows=m.n_rows, joints=m.nq, tangent_dim=m.tangent_dim, form=m.resolved_map_form,
                   lowrank=lowrank(m),
                   multiply_adds=macs, gflops=2 * macs / (result["step"]["median_us"] * 1e3),

@@ -237,6 +237,7 @@ def test_qp_anchor(tmp_path):
         assert entry["multiply_adds"] > 0 and entry["gflops"] > 0 and entry["ratio_daqp"] > 0
         assert entry["qp_over_map_daqp"] > 0 and entry["qp_over_map_daqp_alone"] > 0 and entry["qp_layer_s"] >= 0
     assert res["7x35"]["lowrank"] and res["circle"]["form"] == "unrolled"
+    assert 0 <= res["7x35"]["held_rows_mean"] <= res["7x35"]["held_rows_max"] <= 35
     assert res["dgemm_gflops_before"] > 0 and "cmd/DAQP" in out and "QP/(cmd+DAQP)" in out
 
 
