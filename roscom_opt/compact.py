@@ -57,8 +57,9 @@ LOWRANK_ROWS_PER_JOINT = 3
 BLOCK_THRESHOLD = 1e-4
 
 
-def thresholds() -> tuple[int, ...]:
-    """The size limits that choose this module's code; a built map's cache key must hold them."""
+def thresholds() -> tuple[float, ...]:
+    """The size limits that choose this module's code and the thresholds in its numbers; a built map's cache key
+    must hold them."""
     return (STEP_UNROLLED_MAX, KERNEL_UNROLLED_MAX, POLAR_UNROLLED_MAX, LOWRANK_ROWS_PER_JOINT, DEFINITION_UNROLLED_MAX,
             BLOCK_THRESHOLD, SLACK_PRODUCT_UNROLLED_MAX)
 

@@ -1,4 +1,5 @@
 """The hand-written C kernels in generated code: every kernel body replaced, nothing left unused, warning-free."""
+import re
 import shutil
 import subprocess
 
@@ -183,3 +184,11 @@ def test_rowspace_basis_stays_orthonormal_along_a_trajectory(tmp_path):
         N_std[:] = basis.out["N_std"]
     assert defect < 1e-12 < layer.BASIS_TOLERANCE
     np.testing.assert_allclose(N_row, N_std, atol=1e-12)
+
+
+def test_the_kernels_constants_are_the_packages():
+    """The C's pivot floor and block threshold are the Python ones, which the definitions use."""
+    text = (kernels._SOURCE).read_text()
+    defined = dict(re.findall(r"^#define (RK_PIVOT_FLOOR|RK_BLOCK) (\S+)", text, flags=re.M))
+    assert float(defined["RK_PIVOT_FLOOR"]) == tangent._PIVOT_FLOOR
+    assert float(defined["RK_BLOCK"]) == compact.BLOCK_THRESHOLD
