@@ -439,9 +439,10 @@ def _if_changed(factor: ca.Function, rank_tol: float) -> ca.Function:
 # ``benchmarks/qp_anchor.py``). Larger, they stay MX: as SX, 50 joints x 100 rows' basis (100 x 50 products, a
 # 35000-line Function) had not compiled after 15 minutes at -O2.
 SLACK_PRODUCT_UNROLLED_MAX = 2000
+
+
 @lru_cache(maxsize=None)
-def _slack_rows(key: tuple, n: int, k: int) -> ca.Function:
-    """(E, N) -> ``E N_s``, ``N_s`` the rows of ``N`` (``n`` joints, then the slacks) after its first ``n``."""
+def _slack_rows_function(key: tuple, n: int, k: int) -> ca.Function:
     E = ca.SX.sym("E", _from_key(key))
     N = ca.SX.sym("N", n + E.size2(), k)
     return ca.Function(f"slack_rows_{E.size1()}_{n}_{k}", [E, N], [ca.densify(ca.mtimes(E, N[n:, :]))], ["E", "N"],
@@ -449,8 +450,7 @@ def _slack_rows(key: tuple, n: int, k: int) -> ca.Function:
 
 
 @lru_cache(maxsize=None)
-def _row_space_share(key: tuple, n: int, k: int, project: bool) -> ca.Function:
-    """(E, U^T X, X) -> ``J^T X = [U^T X; E^T X]``; with ``project``, (E, U^T X, X, N) -> ``N - J^T X``."""
+def _row_space_share_function(key: tuple, n: int, k: int, project: bool) -> ca.Function:
     E = ca.SX.sym("E", _from_key(key))
     UtX, X = ca.SX.sym("UtX", n, k), ca.SX.sym("X", E.size1(), k)
     share = ca.vertcat(UtX, ca.densify(ca.mtimes(E.T, X)))
@@ -459,6 +459,24 @@ def _row_space_share(key: tuple, n: int, k: int, project: bool) -> ca.Function:
         N = ca.SX.sym("N", share.shape)
         inputs, names, share = inputs + [N], names + ["N"], N - share
     return ca.Function(f"row_space_share_{E.size1()}_{n}_{k}_{int(project)}", inputs, [share], names, ["out"])
+
+
+def _slack_rows(E: ca.MX, N: ca.MX, n: int) -> ca.MX:
+    """``E N_s``, ``N_s`` the rows of ``N`` (``n`` joints, then the slacks) after its first ``n``."""
+    k = N.size2()
+    if E.nnz() * k > SLACK_PRODUCT_UNROLLED_MAX:
+        return ca.densify(ca.mtimes(E, N[n:, :]))
+    return _slack_rows_function(_key(E.sparsity()), n, k)(E, N)
+
+
+def _row_space_share(E: ca.MX, UtX: ca.MX, X: ca.MX, N: ca.MX | None = None) -> ca.MX:
+    """``J^T X = [U^T X; E^T X]``, or with ``N``, ``N - J^T X``."""
+    k = X.size2()
+    if E.nnz() * k > SLACK_PRODUCT_UNROLLED_MAX:
+        share = ca.vertcat(UtX, ca.mtimes(E.T, X))
+        return share if N is None else N - share
+    share = _row_space_share_function(_key(E.sparsity()), UtX.size1(), k, N is not None)
+    return share(E, UtX, X) if N is None else share(E, UtX, X, N)
 
 
 class CompactPseudoInverse:
@@ -512,22 +530,16 @@ class CompactPseudoInverse:
             return _apply(self._key, B.size2())(self.J, self._L, ca.densify(B))
         m, n = self.J.size1(), self._nq
         X, UtX = _lowrank_solve(m, n, B.size2(), False)(self._UT, self._L, ca.densify(B))
-        if self._E.nnz() * B.size2() > SLACK_PRODUCT_UNROLLED_MAX:
-            return ca.vertcat(UtX, ca.mtimes(self._E.T, X))
-        return _row_space_share(_key(self._E.sparsity()), n, B.size2(), False)(self._E, UtX, X)
+        return _row_space_share(self._E, UtX, X)
 
     def project(self, N_prev: ca.MX) -> ca.MX:
         """``N_prev - J^+ J N_prev``."""
         if not self._lowrank:
             return _project(self._key, N_prev.size2())(self.J, self._L, N_prev)
         m, n = self.J.size1(), self._nq
-        k, key = N_prev.size2(), _key(self._E.sparsity())
-        solve = _lowrank_solve(m, n, k, True)
-        if self._E.nnz() * k > SLACK_PRODUCT_UNROLLED_MAX:
-            X, UtX = solve(self._UT, self._L, N_prev[:n, :], ca.densify(ca.mtimes(self._E, N_prev[n:, :])))
-            return N_prev - ca.vertcat(UtX, ca.mtimes(self._E.T, X))
-        X, UtX = solve(self._UT, self._L, N_prev[:n, :], _slack_rows(key, n, k)(self._E, N_prev))
-        return _row_space_share(key, n, k, True)(self._E, UtX, X, N_prev)
+        X, UtX = _lowrank_solve(m, n, N_prev.size2(), True)(self._UT, self._L, N_prev[:n, :],
+                                                               _slack_rows(self._E, N_prev, n))
+        return _row_space_share(self._E, UtX, X, N_prev)
 
 
 def _lower_product(A, B):

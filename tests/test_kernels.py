@@ -188,7 +188,7 @@ def test_rowspace_basis_stays_orthonormal_along_a_trajectory(tmp_path):
 
 def test_the_kernels_constants_are_the_packages():
     """The C's pivot floor and block threshold are the Python ones, which the definitions use."""
-    text = (kernels._SOURCE).read_text()
+    text = kernels._SOURCE.read_text()
     defined = dict(re.findall(r"^#define (RK_PIVOT_FLOOR|RK_BLOCK) (\S+)", text, flags=re.M))
     assert float(defined["RK_PIVOT_FLOOR"]) == tangent._PIVOT_FLOOR
     assert float(defined["RK_BLOCK"]) == compact.BLOCK_THRESHOLD

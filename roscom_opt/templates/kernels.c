@@ -183,6 +183,41 @@ RK_INLINE void rk_spd_inverse(const casadi_real* g, casadi_real* out, long n, ca
     }
 }
 
+/* out = M in, M (n x n) with its columns ld apart, in and out n x k held row by row (k contiguous); each entry
+ * summed over M's columns in order. */
+RK_INLINE void rk_inverse_times(const casadi_real* mat, long ld, const casadi_real* in, casadi_real* out, long n,
+                                long k) {
+  long i, a, c;
+  for (i = 0; i < n * k; ++i) out[i] = 0.0;
+  for (a = 0; a < n; ++a) {
+    RK_UNROLL
+    for (i = 0; i < n; ++i) {
+      casadi_real mia = mat[a * ld + i];
+      RK_UNROLL
+      for (c = 0; c < k; ++c) out[i * k + c] += mia * in[a * k + c];
+    }
+  }
+}
+
+/* One held row of a substitution, its k columns side by side: y = (y - a . s) * scale, then s += c y
+ * (forward: a = u_j, c = w_j; back: a = w_j, c = u_j; s n x k held row by row). */
+RK_INLINE void rk_substitution_row(const casadi_real* a, const casadi_real* c, casadi_real* s, casadi_real* y,
+                                   casadi_real scale, long n, long k) {
+  long i, col;
+  RK_UNROLL
+  for (i = 0; i < n; ++i) {
+    RK_UNROLL
+    for (col = 0; col < k; ++col) y[col] -= a[i] * s[i * k + col];
+  }
+  RK_UNROLL
+  for (col = 0; col < k; ++col) y[col] *= scale;
+  RK_UNROLL
+  for (i = 0; i < n; ++i) {
+    RK_UNROLL
+    for (col = 0; col < k; ++col) s[i * k + col] += c[i] * y[col];
+  }
+}
+
 /* @lowrank_factor
  * (U^T, d, damping) -> (F, smallest pivot): the factor of A = U U^T + diag(d) + damping I (U is m x n,
  * roscom_opt.compact._lowrank_factor). With dl_j = d_j + damping, the rows where dl_j > RK_BLOCK (1 + |u_j|^2)
@@ -318,61 +353,27 @@ RK_CLONES static int rk_lowrank_solve_RK_SIZES(const casadi_real** arg, casadi_r
       for (c = 0; c < k; ++c) acc[i * k + c] += u[i] * q[c];
     }
   }
-  for (i = 0; i < n * k; ++i) t[i] = 0.0; /* t = G^{-1} acc */
-  for (a = 0; a < n; ++a) {
-    RK_UNROLL
-    for (i = 0; i < n; ++i) {
-      casadi_real mia = m0[(long)a * h + i];
-      RK_UNROLL
-      for (c = 0; c < k; ++c) t[i * k + c] += mia * acc[a * k + c];
-    }
-  }
+  rk_inverse_times(m0, h, acc, t, n, k); /* t = G^{-1} acc */
   for (i = 0; i < n * k; ++i) s[i] = t[i];
   for (a = 0; a < n_held; ++a) { /* forward over the held rows; y_j kept in x */
     const casadi_real *u = ut + (long)held[a] * n, *w = f + (long)held[a] * h;
     casadi_real y[k];
     RK_UNROLL
     for (c = 0; c < k; ++c) y[c] = bb[held[a] * k + c];
+    rk_substitution_row(u, w, s, y, w[n], n, k);
     RK_UNROLL
-    for (i = 0; i < n; ++i) {
-      RK_UNROLL
-      for (c = 0; c < k; ++c) y[c] -= u[i] * s[i * k + c];
-    }
-    RK_UNROLL
-    for (c = 0; c < k; ++c) x[(long)c * m + held[a]] = y[c] = y[c] * w[n];
-    RK_UNROLL
-    for (i = 0; i < n; ++i) {
-      RK_UNROLL
-      for (c = 0; c < k; ++c) s[i * k + c] += w[i] * y[c];
-    }
+    for (c = 0; c < k; ++c) x[(long)c * m + held[a]] = y[c];
   }
   for (a = n_held - 1; a >= 0; --a) { /* back over the held rows */
     const casadi_real *u = ut + (long)held[a] * n, *w = f + (long)held[a] * h;
     casadi_real y[k];
     RK_UNROLL
     for (c = 0; c < k; ++c) y[c] = x[(long)c * m + held[a]];
+    rk_substitution_row(w, u, r, y, w[n], n, k);
     RK_UNROLL
-    for (i = 0; i < n; ++i) {
-      RK_UNROLL
-      for (c = 0; c < k; ++c) y[c] -= w[i] * r[i * k + c];
-    }
-    RK_UNROLL
-    for (c = 0; c < k; ++c) x[(long)c * m + held[a]] = y[c] = y[c] * w[n];
-    RK_UNROLL
-    for (i = 0; i < n; ++i) {
-      RK_UNROLL
-      for (c = 0; c < k; ++c) r[i * k + c] += u[i] * y[c];
-    }
+    for (c = 0; c < k; ++c) x[(long)c * m + held[a]] = y[c];
   }
-  for (i = 0; i < n * k; ++i) g[i] = 0.0; /* U^T X = t + G^{-1} r */
-  for (a = 0; a < n; ++a) {
-    RK_UNROLL
-    for (i = 0; i < n; ++i) {
-      casadi_real mia = m0[(long)a * h + i];
-      RK_UNROLL
-      for (c = 0; c < k; ++c) g[i * k + c] += mia * r[a * k + c];
-    }
-  }
+  rk_inverse_times(m0, h, r, g, n, k); /* U^T X = t + G^{-1} r */
   for (i = 0; i < n * k; ++i) g[i] = t[i] + g[i];
   for (j = 0; j < m; ++j) { /* the block's rows */
     const casadi_real *u = ut + (long)j * n, *col = f + (long)j * h;
