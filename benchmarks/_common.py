@@ -23,7 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "results" / "benchmarks"
 
-import roscom_opt as ro  # noqa: E402  (after ROOT, so that a checkout's package is the one measured)
+import roscom_opt as ro  # noqa: E402  (whichever package the interpreter imports: PYTHONPATH a checkout to measure it)
 
 
 # ----- manifolds ---------------------------------------------------------------------------

@@ -206,10 +206,14 @@ def child(name: str, steps: int, level: str) -> None:
     print(f"profiled: {steps} commands, median {times['command']['median_us']:.1f} us")
 
 
+# The checkout goes first on the child's path: ``python -c`` puts the working directory there, and a
+# package in it (this checkout's, when run from its root) would otherwise be the one built as "before".
 _BUILD_BEFORE = """
 import sys
-sys.path.insert(0, {bench!r})
+sys.path[:0] = [{checkout!r}, {bench!r}]
 import roscom_opt as ro
+if not ro.__file__.startswith({checkout!r}):
+    raise SystemExit("--before: the child imported roscom_opt from " + ro.__file__ + ", not from {checkout}")
 from step_profile import build, new_layer
 from roscom_opt.controller import CompiledStep
 m, q0 = build({name!r})
@@ -221,9 +225,9 @@ def against(name: str, checkout: Path, steps: int, level: str, seed: int = 0) ->
     """This checkout's command and ``checkout``'s library's, interleaved on the same states (see ``--before``)."""
     m, q0, layer = layer_for(name, level)
     with tempfile.TemporaryDirectory() as tmp:
-        code = _BUILD_BEFORE.format(bench=str(Path(__file__).resolve().parent), name=name, level=level, directory=tmp)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(checkout), os.environ.get("PYTHONPATH", "")]))
-        subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True)
+        code = _BUILD_BEFORE.format(checkout=str(checkout.resolve()) + os.sep, bench=str(Path(__file__).resolve().parent),
+                                    name=name, level=level, directory=tmp)
+        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
         earlier = new_layer(m, level)
         earlier._c = CompiledStep(m, level, "discrete", earlier.step_options(), directory=tmp)
         earlier._bind_compiled_step()
@@ -260,7 +264,7 @@ def main(argv=None):
     results = {}
     if args.before:
         print(f"{'system':8s} {'rows':>4s} {'before':>8s} {'now':>8s} {'now/before':>10s} {'max |du|':>9s}"
-              f"   (medians of interleaved commands, us; before: {args.before})")
+              f"   (medians of interleaved commands, us; now: {Path(ro.__file__).parent.parent}, before: {args.before})")
         for name in systems:
             r = results[name] = against(name, args.before, steps, args.level)
             before, now = r["before"]["median_us"], r["command"]["median_us"]
