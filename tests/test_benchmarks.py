@@ -256,6 +256,21 @@ def test_step_profile(tmp_path, level):
     assert "Python" in out
 
 
+def test_step_profile_before_measures_the_other_checkout(tmp_path):
+    """``--before`` builds the named checkout's library, even run from this checkout's root (where ``python
+    -c`` would import this one): a copy whose chord stops after the Newton step commands otherwise."""
+    other = tmp_path / "other"
+    shutil.copytree(ROOT / "roscom_opt", other / "roscom_opt", ignore=shutil.ignore_patterns("__pycache__"))
+    discrete = other / "roscom_opt" / "discrete.py"
+    text = discrete.read_text()
+    assert "\nCHORD_ITERATIONS = 5\n" in text
+    discrete.write_text(text.replace("\nCHORD_ITERATIONS = 5\n", "\nCHORD_ITERATIONS = 0\n"))
+    res, out = _run("step_profile", tmp_path, "--before", str(other), timeout=900)
+    assert f"now: {ROOT}" in out
+    assert res["7x35"]["max_command_difference"] > 1e-9
+    _finite_stats(res["7x35"]["before"])
+
+
 def test_map_profile(tmp_path):
     res, _ = _run("map_profile", tmp_path)
     arm = res["arm7"]["instructions"]
