@@ -461,10 +461,15 @@ def _row_space_share_function(key: tuple, n: int, k: int, project: bool) -> ca.F
     return ca.Function(f"row_space_share_{E.size1()}_{n}_{k}_{int(project)}", inputs, [share], names, ["out"])
 
 
+def _slack_products_unrolled(E: ca.MX, k: int) -> bool:
+    """Whether ``E``'s products with ``k`` columns are an SX Function (``SLACK_PRODUCT_UNROLLED_MAX``)."""
+    return E.nnz() * k <= SLACK_PRODUCT_UNROLLED_MAX
+
+
 def _slack_rows(E: ca.MX, N: ca.MX, n: int) -> ca.MX:
     """``E N_s``, ``N_s`` the rows of ``N`` (``n`` joints, then the slacks) after its first ``n``."""
     k = N.size2()
-    if E.nnz() * k > SLACK_PRODUCT_UNROLLED_MAX:
+    if not _slack_products_unrolled(E, k):
         return ca.densify(ca.mtimes(E, N[n:, :]))
     return _slack_rows_function(_key(E.sparsity()), n, k)(E, N)
 
@@ -472,7 +477,7 @@ def _slack_rows(E: ca.MX, N: ca.MX, n: int) -> ca.MX:
 def _row_space_share(E: ca.MX, UtX: ca.MX, X: ca.MX, N: ca.MX | None = None) -> ca.MX:
     """``J^T X = [U^T X; E^T X]``, or with ``N``, ``N - J^T X``."""
     k = X.size2()
-    if E.nnz() * k > SLACK_PRODUCT_UNROLLED_MAX:
+    if not _slack_products_unrolled(E, k):
         share = ca.vertcat(UtX, ca.mtimes(E.T, X))
         return share if N is None else N - share
     share = _row_space_share_function(_key(E.sparsity()), UtX.size1(), k, N is not None)
