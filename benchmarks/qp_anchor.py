@@ -32,6 +32,17 @@ with nothing in between to evict their data from the caches; and
 or loads the cached library): a second compile would show there.
 ``--acceleration`` also times the acceleration-level layer's command at the same states, at rest.
 
+The user's rows' share, which DAQP's time leaves out: ``user_rows`` and ``user_jacobian`` time the user's
+rows and their Jacobian alone at each step's state (interleaved, and ``*_alone`` replayed), compiled as the
+layer's library compiles them (the same Functions ``e`` and ``jacobians``, ``codegen.generate``) and
+triggered through ``Function.buffer()``, less the median of an empty compiled Function's trigger
+(``buffer_call``). ``user_calls`` counts the calls of each in the discrete velocity map's MX graph (absent
+where the map is SX, its rows inlined), and ``user_floor_us`` is what those calls cost a step, from the
+times alone (warm caches, the lower): a floor under the compiled step that no change of the map's linear
+algebra moves, as long as the discrete map evaluates what it does (``floor_over_daqp``: over DAQP's solve
+alone). ``qp_filter_us`` is a whole QP filter's step, interleaved: one call of each and DAQP's solve;
+``ratio_qp_filter`` the command over it.
+
 A package without this benchmark's kernels runs it too, for a before-and-after in one scene:
 ``git worktree add /tmp/before COMMIT && PYTHONPATH=/tmp/before python benchmarks/qp_anchor.py ...``.
 
@@ -59,7 +70,7 @@ import scipy.sparse as sp  # noqa: E402
 
 import roscom_opt as ro  # noqa: E402
 from _common import arm_manifold, chain_manifold, circle_manifold, parser, stats, write_json  # noqa: E402
-from roscom_opt import compact  # noqa: E402
+from roscom_opt import codegen, compact  # noqa: E402
 from roscom_opt.discrete import CHORD_ITERATIONS  # noqa: E402
 from roscom_opt.tangent import POLAR_ITERATIONS  # noqa: E402
 
@@ -143,6 +154,55 @@ def held_rows(m, out) -> int:
     d = np.zeros(m.n_rows)
     d[[i for i, r in enumerate(m.rows) if r.has_slack]] = np.asarray(m.slack.dh(out["s_sync"]), dtype=float).ravel() ** 2
     return int(np.sum(d <= getattr(compact, "BLOCK_THRESHOLD", np.inf) * (1.0 + np.sum(J * J, axis=1))))
+
+
+# ----- the user's rows ---------------------------------------------------------------------
+
+def user_calls(m) -> dict[str, int] | None:
+    """Calls of the user's rows (``e``) and their Jacobians (``jacobians``) in one step of the discrete velocity
+    map, counted in its MX graph; None where the map is SX (the rows inlined, nothing to count)."""
+    f = m.functions["discrete_velocity_map"]
+    if f.is_a("SXFunction"):
+        return None
+    calls = {"e": 0, "jacobians": 0}
+    for i in range(f.n_instructions()):
+        node = f.instruction_MX(i)
+        if node.is_call() and node.which_function().name() in calls:
+            calls[node.which_function().name()] += 1
+    return calls
+
+
+class UserRows:
+    """The user's rows and their Jacobian alone, compiled as the layer's library compiles them, each triggered
+    through ``Function.buffer()`` at a state written in place; ``empty`` triggers a compiled Function that does
+    nothing, the trigger's own cost."""
+
+    def __init__(self, m, layer):
+        fns = m.functions
+        x = ca.SX.sym("x")
+        nothing = ca.Function("anchor_nothing", [x], [x])
+        lib = codegen.compile_functions({"constraint_rows": fns["constraint_rows"],
+                                         "manifold_jacobian": fns["manifold_jacobian"], "anchor_nothing": nothing},
+                                        name="anchor_user_rows")
+        self.q, self.s = np.zeros(m.nq), np.zeros(m.n_slack)
+        x, p, r = (np.array(v, dtype=float) for v in (layer._x, layer._p, m.offsets))
+        self._keep = []
+        self.rows = self._trigger(lib["constraint_rows"], [self.q, x, p, r])
+        self.jacobian = self._trigger(lib["manifold_jacobian"], [self.q, self.s, x, p, r])
+        self.empty = self._trigger(lib["anchor_nothing"], [np.zeros(1)])
+
+    def _trigger(self, f: ca.Function, inputs):
+        buf, trigger = f.buffer()
+        outputs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, a in enumerate(inputs):
+            buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(outputs):
+            buf.set_res(i, memoryview(a))
+        self._keep.append((buf, inputs, outputs))
+        return trigger
+
+    def at(self, q, s):
+        self.q[:], self.s[:] = q, s
 
 
 # ----- the QP filters ------------------------------------------------------------------------
@@ -231,7 +291,9 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
         accel.reset(q, dq0=np.zeros(m.nq))
     clock = time.perf_counter_ns
     solvers = [k for k, module in SOLVERS.items() if importlib.util.find_spec(module) is not None]
-    names = ("command", "step", *solvers, "command_qp") + (("acceleration",) if accel else ())
+    user = UserRows(m, layer)
+    names = ("command", "step", *solvers, "command_qp", "user_rows", "user_jacobian", "buffer_call") + (
+        ("acceleration",) if accel else ())
     times = {k: np.empty(steps) for k in names}
     c, ptr = layer._c, layer._pointers
     # The states are the benchmark's: the step is timed a second time from where the command left it, and
@@ -239,6 +301,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
     warnings.simplefilter("ignore", ro.errors.PlantMismatchWarning)
     history = []  # (action, state, the QP's data) of every step, replayed below for the times alone
     held = []  # per step, the rows the low-rank factor holds out of its block
+    slacks = []  # per step, the slack the map synchronised to (the Jacobian's input)
     for i in range(steps):
         alpha = rng.uniform(-1, 1, layer.action_dim)
         t = clock()
@@ -258,6 +321,12 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
             t = clock()
             solve(*data)
             times[solver][i] = clock() - t
+        slacks.append(out["s_sync"].copy())
+        user.at(q, slacks[-1])
+        for key, trigger in (("user_rows", user.rows), ("user_jacobian", user.jacobian), ("buffer_call", user.empty)):
+            t = clock()
+            trigger()
+            times[key][i] = clock() - t
         t = clock()  # QP mode at the same state and action (its own slack and basis, which follow that state)
         qp_layer.command(alpha, q)
         times["command_qp"][i] = clock() - t
@@ -282,10 +351,27 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
             t = clock()
             filters.solve_daqp(*data)
             alone["daqp_alone"][i] = clock() - t
+    for key, trigger in (("user_rows", user.rows), ("user_jacobian", user.jacobian), ("buffer_call", user.empty)):
+        alone[f"{key}_alone"] = np.empty(steps)
+        for i, ((_, q, _), s) in enumerate(zip(history, slacks)):
+            user.at(q, s)
+            t = clock()
+            trigger()
+            alone[f"{key}_alone"][i] = clock() - t
     times.update(alone)
     result = {k: stats(v / 1e3) for k, v in times.items()}
     macs = multiply_adds(m)
     result.update(held_rows_max=max(held), held_rows_mean=float(np.mean(held)))
+    own = {key + alone: max(0.0, result[key + alone]["median_us"] - result["buffer_call" + alone]["median_us"])
+           for key in ("user_rows", "user_jacobian") for alone in ("", "_alone")}
+    calls = user_calls(m)
+    if calls is not None:  # from the times alone (warm caches, the lower), against DAQP's alone
+        floor = calls["e"] * own["user_rows_alone"] + calls["jacobians"] * own["user_jacobian_alone"]
+        result.update(user_calls=calls, user_floor_us=floor,
+                      floor_over_daqp=floor / result["daqp_alone"]["median_us"] if "daqp" in result else None)
+    if "daqp" in result:
+        result["qp_filter_us"] = own["user_rows"] + own["user_jacobian"] + result["daqp"]["median_us"]
+        result["ratio_qp_filter"] = result["command"]["median_us"] / result["qp_filter_us"]
     result.update(rows=m.n_rows, joints=m.nq, tangent_dim=m.tangent_dim, form=m.resolved_map_form,
                   lowrank=lowrank(m),
                   multiply_adds=macs, gflops=2 * macs / (result["step"]["median_us"] * 1e3),
@@ -324,7 +410,8 @@ def main(argv=None):
     print(f"{'system':12s} {'rows':>4s} {'n':>3s} {'form':>8s} {'MACs':>8s} {'command':>8s} {'step':>8s} "
           f"{'GFlop/s':>7s} {'DAQP':>7s} {'cmd/DAQP':>8s} {'ProxQP':>7s} {'OSQP':>7s} {'QP mode':>8s} "
           f"{'QP/(cmd+DAQP)':>13s} {'alone: cmd':>10s} {'DAQP':>6s} {'QP mode':>7s} {'QP/(cmd+DAQP)':>13s} "
-          f"{'compile s':>9s} {'QP layer s':>10s}")
+          f"{'compile s':>9s} {'QP layer s':>10s} {'rows':>5s} {'J':>5s} {'calls':>5s} {'floor':>6s} {'floor/DAQP':>10s} "
+          f"{'QP filter':>9s} {'cmd/filter':>10s}")
     for name in systems:
         r = measure(name, steps, args.acceleration, qp_solver=args.qp_solver)
         results[name] = r
@@ -337,7 +424,12 @@ def main(argv=None):
               + (f"{r['command_alone']['median_us']:10.1f} {r['daqp_alone']['median_us']:6.1f} "
                  f"{r['command_qp_alone']['median_us']:7.1f} {r['qp_over_map_daqp_alone']:13.2f} " if "daqp" in r
                  else "")
-              + f"{r['compile_s']:9.1f} {r['qp_layer_s']:10.2f}"
+              + f"{r['compile_s']:9.1f} {r['qp_layer_s']:10.2f} "
+              + f"{r['user_rows']['median_us'] - r['buffer_call']['median_us']:5.2f} "
+              + f"{r['user_jacobian']['median_us'] - r['buffer_call']['median_us']:5.2f} "
+              + (f"{r['user_calls']['e']:2d}+{r['user_calls']['jacobians']:<2d} {r['user_floor_us']:6.1f} "
+                 f"{r['floor_over_daqp'] or float('nan'):10.2f} " if "user_calls" in r else f"{'SX':>5s} {'':6s} {'':10s} ")
+              + (f"{r['qp_filter_us']:9.1f} {r['ratio_qp_filter']:10.2f}" if "qp_filter_us" in r else "")
               + (f"  acceleration {r['acceleration']['median_us']:.1f}" if "acceleration" in r else ""), flush=True)
     results["dgemm_gflops_after"] = dgemm_gflops()
     print(f"single-thread dgemm 256: {results['dgemm_gflops_after']:.1f} GFlop/s (after); medians in us")

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from roscom_opt.discrete import CHORD_ITERATIONS
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "benchmarks"
 
@@ -239,6 +241,17 @@ def test_qp_anchor(tmp_path):
     assert res["7x35"]["lowrank"] and res["circle"]["form"] == "unrolled"
     assert 0 <= res["7x35"]["held_rows_mean"] <= res["7x35"]["held_rows_max"] <= 35
     assert res["dgemm_gflops_before"] > 0 and "cmd/DAQP" in out and "QP/(cmd+DAQP)" in out
+    # The user's rows: at the rows now and after each chord step and the final command, the Jacobian now and
+    # at the Newton step's prediction; counted in the MX map, which the SX circle's inlined rows are not.
+    lowrank = res["7x35"]
+    assert lowrank["user_calls"] == {"e": CHORD_ITERATIONS + 2, "jacobians": 2}
+    assert 0 < lowrank["user_floor_us"] < lowrank["step"]["median_us"] and lowrank["floor_over_daqp"] > 0
+    assert "user_calls" not in res["circle"]
+    for entry in (lowrank, res["circle"]):
+        for key in ("user_rows", "user_jacobian", "buffer_call", "user_rows_alone", "user_jacobian_alone"):
+            _finite_stats(entry[key])
+        assert entry["qp_filter_us"] > entry["daqp"]["median_us"] and entry["ratio_qp_filter"] > 0
+    assert "floor/DAQP" in out
 
 
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
