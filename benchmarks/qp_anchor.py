@@ -38,10 +38,11 @@ layer's library compiles them (the same Functions ``e`` and ``jacobians``, ``cod
 triggered through ``Function.buffer()``, less the median of an empty compiled Function's trigger
 (``buffer_call``). ``user_calls`` counts the calls of each in the discrete velocity map's MX graph (absent
 where the map is SX, its rows inlined), and ``user_floor_us`` is what those calls cost a step, from the
-times alone (warm caches, the lower): a floor under the compiled step that no change of the map's linear
-algebra moves, as long as the discrete map evaluates what it does (``floor_over_daqp``: over DAQP's solve
-alone). ``qp_filter_us`` is a whole QP filter's step, interleaved: one call of each and DAQP's solve;
-``ratio_qp_filter`` the command over it.
+times alone (``user_floor_interleaved_us``: from the interleaved ones): a floor under the compiled step
+that no change of the map's linear algebra moves, as long as the discrete map evaluates what it does.
+``floor_over_daqp`` is it over DAQP's solve alone, ``floor_over_daqp_interleaved`` the interleaved floor
+over DAQP's interleaved solve. ``qp_filter_us`` is a whole QP filter's step, interleaved: one call of
+each and DAQP's solve; ``ratio_qp_filter`` the command over it.
 
 A package without this benchmark's kernels runs it too, for a before-and-after in one scene:
 ``git worktree add /tmp/before COMMIT && PYTHONPATH=/tmp/before python benchmarks/qp_anchor.py ...``.
@@ -365,10 +366,13 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
     own = {key + alone: max(0.0, result[key + alone]["median_us"] - result["buffer_call" + alone]["median_us"])
            for key in ("user_rows", "user_jacobian") for alone in ("", "_alone")}
     calls = user_calls(m)
-    if calls is not None:  # from the times alone (warm caches, the lower), against DAQP's alone
-        floor = calls["e"] * own["user_rows_alone"] + calls["jacobians"] * own["user_jacobian_alone"]
-        result.update(user_calls=calls, user_floor_us=floor,
-                      floor_over_daqp=floor / result["daqp_alone"]["median_us"] if "daqp" in result else None)
+    if calls is not None:  # each against DAQP timed the same way: both alone (warm caches), both interleaved
+        floor, interleaved = (calls["e"] * own["user_rows" + alone] + calls["jacobians"] * own["user_jacobian" + alone]
+                              for alone in ("_alone", ""))
+        result.update(user_calls=calls, user_floor_us=floor, user_floor_interleaved_us=interleaved)
+        if "daqp" in result:
+            result.update(floor_over_daqp=floor / result["daqp_alone"]["median_us"],
+                          floor_over_daqp_interleaved=interleaved / result["daqp"]["median_us"])
     if "daqp" in result:
         result["qp_filter_us"] = own["user_rows"] + own["user_jacobian"] + result["daqp"]["median_us"]
         result["ratio_qp_filter"] = result["command"]["median_us"] / result["qp_filter_us"]
@@ -411,7 +415,7 @@ def main(argv=None):
           f"{'GFlop/s':>7s} {'DAQP':>7s} {'cmd/DAQP':>8s} {'ProxQP':>7s} {'OSQP':>7s} {'QP mode':>8s} "
           f"{'QP/(cmd+DAQP)':>13s} {'alone: cmd':>10s} {'DAQP':>6s} {'QP mode':>7s} {'QP/(cmd+DAQP)':>13s} "
           f"{'compile s':>9s} {'QP layer s':>10s} {'rows':>5s} {'J':>5s} {'calls':>5s} {'floor':>6s} {'floor/DAQP':>10s} "
-          f"{'QP filter':>9s} {'cmd/filter':>10s}")
+          f"{'interleaved':>13s} {'QP filter':>9s} {'cmd/filter':>10s}")
     for name in systems:
         r = measure(name, steps, args.acceleration, qp_solver=args.qp_solver)
         results[name] = r
@@ -428,7 +432,8 @@ def main(argv=None):
               + f"{r['user_rows']['median_us'] - r['buffer_call']['median_us']:5.2f} "
               + f"{r['user_jacobian']['median_us'] - r['buffer_call']['median_us']:5.2f} "
               + (f"{r['user_calls']['e']:2d}+{r['user_calls']['jacobians']:<2d} {r['user_floor_us']:6.1f} "
-                 f"{r['floor_over_daqp'] or float('nan'):10.2f} " if "user_calls" in r else f"{'SX':>5s} {'':6s} {'':10s} ")
+                 f"{r.get('floor_over_daqp', float('nan')):10.2f} {r.get('floor_over_daqp_interleaved', float('nan')):13.2f} "
+                 if "user_calls" in r else f"{'SX':>5s} {'':6s} {'':10s} {'':13s} ")
               + (f"{r['qp_filter_us']:9.1f} {r['ratio_qp_filter']:10.2f}" if "qp_filter_us" in r else "")
               + (f"  acceleration {r['acceleration']['median_us']:.1f}" if "acceleration" in r else ""), flush=True)
     results["dgemm_gflops_after"] = dgemm_gflops()

@@ -246,6 +246,8 @@ def test_qp_anchor(tmp_path):
     lowrank = res["7x35"]
     assert lowrank["user_calls"] == {"e": CHORD_ITERATIONS + 2, "jacobians": 2}
     assert 0 < lowrank["user_floor_us"] < lowrank["step"]["median_us"] and lowrank["floor_over_daqp"] > 0
+    assert 0 < lowrank["user_floor_interleaved_us"] < lowrank["step"]["median_us"]
+    assert lowrank["floor_over_daqp_interleaved"] > 0
     assert "user_calls" not in res["circle"]
     for entry in (lowrank, res["circle"]):
         for key in ("user_rows", "user_jacobian", "buffer_call", "user_rows_alone", "user_jacobian_alone"):
