@@ -414,7 +414,7 @@ def main(argv=None):
     print(f"{'system':12s} {'rows':>4s} {'n':>3s} {'form':>8s} {'MACs':>8s} {'command':>8s} {'step':>8s} "
           f"{'GFlop/s':>7s} {'DAQP':>7s} {'cmd/DAQP':>8s} {'ProxQP':>7s} {'OSQP':>7s} {'QP mode':>8s} "
           f"{'QP/(cmd+DAQP)':>13s} {'alone: cmd':>10s} {'DAQP':>6s} {'QP mode':>7s} {'QP/(cmd+DAQP)':>13s} "
-          f"{'compile s':>9s} {'QP layer s':>10s} {'rows':>5s} {'J':>5s} {'calls':>5s} {'floor':>6s} {'floor/DAQP':>10s} "
+          f"{'compile s':>9s} {'QP layer s':>10s} {'rows alone':>5s} {'J alone':>5s} {'calls':>5s} {'floor':>6s} {'floor/DAQP':>10s} "
           f"{'interleaved':>13s} {'QP filter':>9s} {'cmd/filter':>10s}")
     for name in systems:
         r = measure(name, steps, args.acceleration, qp_solver=args.qp_solver)
@@ -429,8 +429,8 @@ def main(argv=None):
                  f"{r['command_qp_alone']['median_us']:7.1f} {r['qp_over_map_daqp_alone']:13.2f} " if "daqp" in r
                  else "")
               + f"{r['compile_s']:9.1f} {r['qp_layer_s']:10.2f} "
-              + f"{r['user_rows']['median_us'] - r['buffer_call']['median_us']:5.2f} "
-              + f"{r['user_jacobian']['median_us'] - r['buffer_call']['median_us']:5.2f} "
+              + f"{r['user_rows_alone']['median_us'] - r['buffer_call_alone']['median_us']:5.2f} "
+              + f"{r['user_jacobian_alone']['median_us'] - r['buffer_call_alone']['median_us']:5.2f} "
               + (f"{r['user_calls']['e']:2d}+{r['user_calls']['jacobians']:<2d} {r['user_floor_us']:6.1f} "
                  f"{r.get('floor_over_daqp', float('nan')):10.2f} {r.get('floor_over_daqp_interleaved', float('nan')):13.2f} "
                  if "user_calls" in r else f"{'SX':>5s} {'':6s} {'':10s} {'':13s} ")
