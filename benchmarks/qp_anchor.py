@@ -33,9 +33,9 @@ or loads the cached library): a second compile would show there.
 ``--acceleration`` also times the acceleration-level layer's command at the same states, at rest.
 
 The user's rows' share, which DAQP's time leaves out: ``user_rows`` and ``user_jacobian`` time the user's
-rows and their Jacobian alone at each step's state (interleaved, and ``*_alone`` replayed), compiled as the
-layer's library compiles them (the same Functions ``e`` and ``jacobians``, ``codegen.generate``) and
-triggered through ``Function.buffer()``, less the median of an empty compiled Function's trigger
+rows and their Jacobian alone at each step's state (interleaved, and ``*_alone`` replayed): the Functions
+the map calls (``e`` and ``jacobians``, read from its graph), compiled as the layer's library compiles them
+(``codegen.generate``) and triggered through ``Function.buffer()``, less the median of an empty compiled Function's trigger
 (``buffer_call``). ``user_calls`` counts the calls of each in the discrete velocity map's MX graph (absent
 where the map is SX, its rows inlined), and ``user_floor_us`` is what those calls cost a step, from the
 times alone (``user_floor_interleaved_us``: from the interleaved ones): a floor under the compiled step
@@ -159,37 +159,44 @@ def held_rows(m, out) -> int:
 
 # ----- the user's rows ---------------------------------------------------------------------
 
-def user_calls(m) -> dict[str, int] | None:
-    """Calls of the user's rows (``e``) and their Jacobians (``jacobians``) in one step of the discrete velocity
-    map, counted in its MX graph; None where the map is SX (the rows inlined, nothing to count)."""
+def user_functions(m) -> dict[str, tuple[ca.Function, int]] | None:
+    """The user's rows (``e``) and their Jacobians (``jacobians``, sparse: ``[J_q, diag h'(s)]``) as one step of the
+    discrete velocity map calls them, each with its number of calls, read from the map's MX graph; None where the
+    map is SX (the rows inlined, nothing to count)."""
     f = m.functions["discrete_velocity_map"]
     if f.is_a("SXFunction"):
         return None
-    calls = {"e": 0, "jacobians": 0}
+    found: dict[str, tuple[ca.Function, int]] = {}
     for i in range(f.n_instructions()):
         node = f.instruction_MX(i)
-        if node.is_call() and node.which_function().name() in calls:
-            calls[node.which_function().name()] += 1
-    return calls
+        if node.is_call() and node.which_function().name() in ("e", "jacobians"):
+            fn = node.which_function()
+            found[fn.name()] = (fn, found.get(fn.name(), (fn, 0))[1] + 1)
+    return found
 
 
 class UserRows:
-    """The user's rows and their Jacobian alone, compiled as the layer's library compiles them, each triggered
-    through ``Function.buffer()`` at a state written in place; ``empty`` triggers a compiled Function that does
-    nothing, the trigger's own cost."""
+    """The user's rows and their Jacobian alone, the very Functions the map calls (``user_functions``) compiled as
+    the layer's library compiles them, each triggered through ``Function.buffer()`` at a state written in place;
+    ``empty`` triggers a compiled Function that does nothing, the trigger's own cost. Where the map is SX, the
+    manifold's ``constraint_rows`` and ``manifold_jacobian`` (the Jacobian dense: a few entries there) stand in.
 
-    def __init__(self, m, layer):
-        fns = m.functions
+    Not ``manifold_jacobian`` for an MX map: its dense ``rows x (n + rows)`` output (10700 numbers on KUKA 100)
+    cost 5 to 10 us a call to write, against 1 us for the sparse Jacobian the map calls (in the step, timed by
+    ``clock_gettime`` around its calls in the step's own C).
+    """
+
+    def __init__(self, m, layer, called):
         x = ca.SX.sym("x")
         nothing = ca.Function("anchor_nothing", [x], [x])
-        lib = codegen.compile_functions({"constraint_rows": fns["constraint_rows"],
-                                         "manifold_jacobian": fns["manifold_jacobian"], "anchor_nothing": nothing},
-                                        name="anchor_user_rows")
+        rows, jacobian = ((called["e"][0], called["jacobians"][0]) if called is not None
+                          else (m.functions["constraint_rows"], m.functions["manifold_jacobian"]))
+        lib = codegen.compile_functions({f.name(): f for f in (rows, jacobian, nothing)}, name="anchor_user_rows")
         self.q, self.s = np.zeros(m.nq), np.zeros(m.n_slack)
         x, p, r = (np.array(v, dtype=float) for v in (layer._x, layer._p, m.offsets))
         self._keep = []
-        self.rows = self._trigger(lib["constraint_rows"], [self.q, x, p, r])
-        self.jacobian = self._trigger(lib["manifold_jacobian"], [self.q, self.s, x, p, r])
+        self.rows = self._trigger(lib[rows.name()], [self.q, x, p, r])
+        self.jacobian = self._trigger(lib[jacobian.name()], [self.q, self.s, x, p, r])
         self.empty = self._trigger(lib["anchor_nothing"], [np.zeros(1)])
 
     def _trigger(self, f: ca.Function, inputs):
@@ -292,7 +299,8 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
         accel.reset(q, dq0=np.zeros(m.nq))
     clock = time.perf_counter_ns
     solvers = [k for k, module in SOLVERS.items() if importlib.util.find_spec(module) is not None]
-    user = UserRows(m, layer)
+    called = user_functions(m)
+    user = UserRows(m, layer, called)
     names = ("command", "step", *solvers, "command_qp", "user_rows", "user_jacobian", "buffer_call") + (
         ("acceleration",) if accel else ())
     times = {k: np.empty(steps) for k in names}
@@ -365,7 +373,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
     result.update(held_rows_max=max(held), held_rows_mean=float(np.mean(held)))
     own = {key + alone: max(0.0, result[key + alone]["median_us"] - result["buffer_call" + alone]["median_us"])
            for key in ("user_rows", "user_jacobian") for alone in ("", "_alone")}
-    calls = user_calls(m)
+    calls = None if called is None else {name: n for name, (_, n) in called.items()}
     if calls is not None:  # each against DAQP timed the same way: both alone (warm caches), both interleaved
         floor, interleaved = (calls["e"] * own["user_rows" + alone] + calls["jacobians"] * own["user_jacobian" + alone]
                               for alone in ("_alone", ""))

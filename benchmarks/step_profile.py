@@ -37,7 +37,19 @@ one's, into a second layer of this package (the library lays out its workspace, 
 are timed interleaved on the same states, in one process, so that the load hits both alike, and the
 largest difference of their commands is printed (0 where the change kept the bits).
 
-    python benchmarks/step_profile.py [--systems kuka64,kuka100,7x35] [--steps 5000] [--before CHECKOUT]
+``--probe`` times the user's Functions inside the step itself, where perf's shares cannot be read as
+times (a function gcc specialised for the map is sampled under its clone, and a Function timed alone
+is not the call the step makes: its own output layout, its own caches). The step's C is written as
+the layer writes it; each of the user's Functions (``e``, ``jacobians``, ``drift``:
+``codegen.USER_ROWS_FUNCTIONS``) is renamed and called through a wrapper that reads
+``clock_gettime`` before and after and adds the time and the call to exported counters; the library
+is compiled with the layer's flags and loaded into a second layer, whose commands are interleaved
+with the unprobed layer's on the same states. Printed: each Function's calls a step and its mean time
+a call in the step (including one clock read, about 20 ns), ``floor``, the user's Functions' time a
+step, the probed command over the unprobed one (the probe's own cost), and the largest difference
+of their commands (0: the probe changes no number).
+
+    python benchmarks/step_profile.py [--systems kuka64,kuka100,7x35] [--steps 5000] [--before CHECKOUT | --probe]
                                       [--level velocity|acceleration] [--quick] [--out ...]
 """
 from __future__ import annotations
@@ -47,6 +59,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import ctypes  # noqa: E402
 import re  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
@@ -62,6 +75,7 @@ import numpy as np  # noqa: E402
 import roscom_opt as ro  # noqa: E402
 from _common import RESULTS, parser, stats, write_json  # noqa: E402
 from qp_anchor import DT, V_MAX, build  # noqa: E402
+from roscom_opt.codegen import USER_ROWS_FUNCTIONS, compile_shared  # noqa: E402
 from roscom_opt.controller import CompiledStep, ControllerSource  # noqa: E402
 from roscom_opt.plant_task import integrate  # noqa: E402
 
@@ -74,6 +88,20 @@ _SIGNATURE = re.compile(r"/\* (\w+):\([^\n]*\n(?:ROSCOM_LARGE_FUNCTION )?(?:stat
 
 ACCELERATION_LIMIT = 20.0
 OUTPUT = {"velocity": "step_profile.json", "acceleration": "step_profile_acceleration.json"}  # by default, in RESULTS
+# --probe: a wrapper in place of one generated Function, timing each call into exported counters.
+_PROBE = """double probe_{name}_ns = 0.0;
+long probe_{name}_calls = 0;
+static int casadi_{symbol}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  struct timespec start, stop;
+  int flag;
+  clock_gettime(CLOCK_MONOTONIC, &start);
+  flag = casadi_{symbol}_probed(arg, res, iw, w, mem);
+  clock_gettime(CLOCK_MONOTONIC, &stop);
+  probe_{name}_ns += (double)(stop.tv_sec - start.tv_sec) * 1e9 + (double)(stop.tv_nsec - start.tv_nsec);
+  ++probe_{name}_calls;
+  return flag;
+}}
+"""
 
 
 def new_layer(m, level: str):
@@ -249,10 +277,80 @@ def against(name: str, checkout: Path, steps: int, level: str, seed: int = 0) ->
     return {"command": stats(now / 1e3), "before": stats(then / 1e3), "max_command_difference": difference}
 
 
+def _probed(text: str, symbols: dict[str, str]) -> tuple[str, list[str]]:
+    """``text`` (the step's generated C) with each of ``symbols`` (name -> ``fN``) timed by a wrapper (``_PROBE``)."""
+    probed = []
+    for name, symbol in symbols.items():
+        head = re.search(rf"static int casadi_{symbol}\(const casadi_real\*\* arg, casadi_real\*\* res, "
+                         rf"casadi_int\* iw, casadi_real\* w, int mem\) {{", text)
+        if head is None:
+            continue
+        end = text.index("\n}\n", head.end()) + 3
+        definition = text[head.start():end].replace(f"casadi_{symbol}(", f"casadi_{symbol}_probed(", 1)
+        text = text[:head.start()] + definition + _PROBE.format(name=name, symbol=symbol) + text[end:]
+        probed.append(name)
+    if probed:
+        text = "#define _POSIX_C_SOURCE 199309L\n#include <time.h>\n" + text
+    return text, probed
+
+
+def probe(name: str, steps: int, level: str, seed: int = 0) -> dict:
+    """The user's Functions timed inside the step (see ``--probe``), the probed layer interleaved with the plain one."""
+    m, q0, layer = layer_for(name, level)
+    symbols = {v: k for k, v in function_names(m, level).items() if v in USER_ROWS_FUNCTIONS}
+    with tempfile.TemporaryDirectory() as tmp:
+        # Written and built in one folder, probed in another: a library loaded once stays loaded, and
+        # dlopen of the same path would hand back the unprobed one.
+        plain, directory = Path(tmp) / "plain", Path(tmp) / "probed"
+        CompiledStep(m, level, "discrete", layer.step_options(), directory=plain)
+        shutil.copytree(plain, directory)
+        (library,) = directory.glob("lib*.so")
+        library.unlink()
+        sources = sorted(directory.glob("*.c"))
+        probed = []
+        for source in sources:
+            text, found = _probed(source.read_text(), symbols)
+            source.write_text(text)
+            probed += found
+        compile_shared(sources, library, include=directory)
+        # The probed library is in place, so this writes the plain C beside it and loads the probed one.
+        timed = new_layer(m, level)
+        timed._c = CompiledStep(m, level, "discrete", timed.step_options(), directory=directory)
+        timed._bind_compiled_step()
+        timed.reset(q0, dq0=np.zeros(m.nq))
+        counters = ctypes.CDLL(str(library))
+        for f in probed:  # the reset's own calls (its start) are not the steps'
+            ctypes.c_double.in_dll(counters, f"probe_{f}_ns").value = 0.0
+            ctypes.c_long.in_dll(counters, f"probe_{f}_calls").value = 0
+        rng = np.random.default_rng(seed)
+        clock = time.perf_counter_ns
+        unprobed, with_probe = np.empty(steps), np.empty(steps)
+        plant, difference = Plant(q0, level), 0.0
+        for i in range(steps):
+            alpha = rng.uniform(-1, 1, layer.action_dim)
+            t = clock()
+            u = layer.command(alpha, *plant.state())
+            unprobed[i] = clock() - t
+            t = clock()
+            v = timed.command(alpha, *plant.state())
+            with_probe[i] = clock() - t
+            difference = max(difference, float(np.abs(u - v).max()))
+            plant.apply(u)
+        functions = {}
+        for f in probed:
+            ns = ctypes.c_double.in_dll(counters, f"probe_{f}_ns").value
+            calls = ctypes.c_long.in_dll(counters, f"probe_{f}_calls").value
+            functions[f] = {"calls_per_step": calls / steps, "us_per_call": ns / max(calls, 1) / 1e3}
+    return {"command": stats(unprobed / 1e3), "probed": stats(with_probe / 1e3), "functions": functions,
+            "floor_us": sum(f["calls_per_step"] * f["us_per_call"] for f in functions.values()),
+            "max_command_difference": difference}
+
+
 def main(argv=None):
     ap = parser(__doc__, 5000)
     ap.add_argument("--systems", default=SYSTEMS, help=f"comma-separated (default {SYSTEMS})")
     ap.add_argument("--before", type=Path, default=None, help="another checkout's root: its step against this one's")
+    ap.add_argument("--probe", action="store_true", help="time the user's Functions inside the step")
     ap.add_argument("--level", choices=("velocity", "acceleration"), default="velocity",
                     help="the layer's command level (default velocity)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # the profiled process
@@ -270,6 +368,17 @@ def main(argv=None):
             before, now = r["before"]["median_us"], r["command"]["median_us"]
             print(f"{name:8s} {build(name)[0].n_rows:4d} {before:8.1f} {now:8.1f} {now / before:10.2f} "
                   f"{r['max_command_difference']:9.1e}", flush=True)
+        write_json("step_profile", results, args.out or RESULTS / OUTPUT[args.level], argv)
+        return None
+    if args.probe:
+        print(f"{'system':8s} {'rows':>4s} {'command':>8s} {'probed':>8s} {'ratio':>6s} {'floor':>6s} {'max |du|':>9s}"
+              "   user Functions in the step: calls a step x us a call (medians of interleaved commands, us)")
+        for name in systems:
+            r = results[name] = probe(name, steps, args.level)
+            calls = "  ".join(f"{f} {v['calls_per_step']:.2f} x {v['us_per_call']:.2f}" for f, v in r["functions"].items())
+            print(f"{name:8s} {build(name)[0].n_rows:4d} {r['command']['median_us']:8.1f} {r['probed']['median_us']:8.1f} "
+                  f"{r['probed']['median_us'] / r['command']['median_us']:6.2f} {r['floor_us']:6.1f} "
+                  f"{r['max_command_difference']:9.1e}   {calls}", flush=True)
         write_json("step_profile", results, args.out or RESULTS / OUTPUT[args.level], argv)
         return None
     print(f"{'system':8s} {'rows':>4s} {'command':>8s} {'step':>7s} {'Python':>7s} "

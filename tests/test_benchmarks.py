@@ -271,6 +271,17 @@ def test_step_profile(tmp_path, level):
     assert "Python" in out
 
 
+def test_step_profile_probe(tmp_path):
+    """``--probe`` times the user's Functions inside the step: every call counted, the commands unchanged."""
+    res, out = _run("step_profile", tmp_path, "--probe", timeout=900)
+    entry = res["7x35"]
+    functions = entry["functions"]
+    assert functions["e"]["calls_per_step"] == CHORD_ITERATIONS + 2 and functions["jacobians"]["calls_per_step"] == 2
+    assert all(f["us_per_call"] > 0 for f in functions.values())
+    assert 0 < entry["floor_us"] < entry["probed"]["median_us"] and entry["max_command_difference"] == 0.0
+    assert "floor" in out
+
+
 def test_step_profile_before_measures_the_other_checkout(tmp_path):
     """``--before`` builds the named checkout's library, even run from this checkout's root (where ``python
     -c`` would import this one): a copy whose chord stops after the Newton step commands otherwise."""
