@@ -260,21 +260,28 @@ def against(name: str, checkout: Path, steps: int, level: str, seed: int = 0) ->
         earlier._c = CompiledStep(m, level, "discrete", earlier.step_options(), directory=tmp)
         earlier._bind_compiled_step()
         earlier.reset(q0, dq0=np.zeros(m.nq))
-        rng = np.random.default_rng(seed)
-        clock = time.perf_counter_ns
-        now, then = np.empty(steps), np.empty(steps)
-        plant, difference = Plant(q0, level), 0.0
-        for i in range(steps):
-            alpha = rng.uniform(-1, 1, layer.action_dim)
-            t = clock()
-            u = layer.command(alpha, *plant.state())
-            now[i] = clock() - t
-            t = clock()
-            u_before = earlier.command(alpha, *plant.state())
-            then[i] = clock() - t
-            difference = max(difference, float(np.abs(u - u_before).max()))
-            plant.apply(u)
+        now, then, difference = interleaved_commands(layer, earlier, q0, steps, level, seed)
     return {"command": stats(now / 1e3), "before": stats(then / 1e3), "max_command_difference": difference}
+
+
+def interleaved_commands(layer, other, q0, steps: int, level: str, seed: int = 0):
+    """Both layers' commands on the same random actions and states (the first's trajectory), one call each in
+    turn: their times in ns and the largest difference of their commands."""
+    rng = np.random.default_rng(seed)
+    clock = time.perf_counter_ns
+    first, second = np.empty(steps), np.empty(steps)
+    plant, difference = Plant(q0, level), 0.0
+    for i in range(steps):
+        alpha = rng.uniform(-1, 1, layer.action_dim)
+        t = clock()
+        u = layer.command(alpha, *plant.state())
+        first[i] = clock() - t
+        t = clock()
+        v = other.command(alpha, *plant.state())
+        second[i] = clock() - t
+        difference = max(difference, float(np.abs(u - v).max()))
+        plant.apply(u)
+    return first, second, difference
 
 
 def _probed(text: str, symbols: dict[str, str]) -> tuple[str, list[str]]:
@@ -322,20 +329,7 @@ def probe(name: str, steps: int, level: str, seed: int = 0) -> dict:
         for f in probed:  # the reset's own calls (its start) are not the steps'
             ctypes.c_double.in_dll(counters, f"probe_{f}_ns").value = 0.0
             ctypes.c_long.in_dll(counters, f"probe_{f}_calls").value = 0
-        rng = np.random.default_rng(seed)
-        clock = time.perf_counter_ns
-        unprobed, with_probe = np.empty(steps), np.empty(steps)
-        plant, difference = Plant(q0, level), 0.0
-        for i in range(steps):
-            alpha = rng.uniform(-1, 1, layer.action_dim)
-            t = clock()
-            u = layer.command(alpha, *plant.state())
-            unprobed[i] = clock() - t
-            t = clock()
-            v = timed.command(alpha, *plant.state())
-            with_probe[i] = clock() - t
-            difference = max(difference, float(np.abs(u - v).max()))
-            plant.apply(u)
+        unprobed, with_probe, difference = interleaved_commands(layer, timed, q0, steps, level, seed)
         functions = {}
         for f in probed:
             ns = ctypes.c_double.in_dll(counters, f"probe_{f}_ns").value
