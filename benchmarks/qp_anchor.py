@@ -73,6 +73,7 @@ import roscom_opt as ro  # noqa: E402
 from _common import arm_manifold, chain_manifold, circle_manifold, parser, stats, write_json  # noqa: E402
 from roscom_opt import codegen, compact  # noqa: E402
 from roscom_opt.discrete import CHORD_ITERATIONS  # noqa: E402
+from roscom_opt.fastcall import BoundFunction  # noqa: E402
 from roscom_opt.tangent import POLAR_ITERATIONS  # noqa: E402
 
 DT, V_MAX, K_C = 0.01, 1.5, 10.0
@@ -177,13 +178,14 @@ def user_functions(m) -> dict[str, tuple[ca.Function, int]] | None:
 
 class UserRows:
     """The user's rows and their Jacobian alone, the very Functions the map calls (``user_functions``) compiled as
-    the layer's library compiles them, each triggered through ``Function.buffer()`` at a state written in place;
-    ``empty`` triggers a compiled Function that does nothing, the trigger's own cost. Where the map is SX, the
-    manifold's ``constraint_rows`` and ``manifold_jacobian`` (the Jacobian dense: a few entries there) stand in.
+    the layer's library compiles them, each bound once (``fastcall.BoundFunction``) to a state written in place;
+    ``triggers`` holds their triggers and that of a compiled Function that does nothing (``buffer_call``, the
+    trigger's own cost). Where the map is SX, the manifold's ``constraint_rows`` and ``manifold_jacobian`` (the
+    Jacobian dense: a few entries there) stand in.
 
     Not ``manifold_jacobian`` for an MX map: its dense ``rows x (n + rows)`` output (10700 numbers on KUKA 100)
     cost 5 to 10 us a call to write, against 1 us for the sparse Jacobian the map calls (in the step, timed by
-    ``clock_gettime`` around its calls in the step's own C).
+    ``clock_gettime`` around its calls in the step's own C: ``step_profile.py --probe``).
     """
 
     def __init__(self, m, layer, called):
@@ -194,20 +196,14 @@ class UserRows:
         lib = codegen.compile_functions({f.name(): f for f in (rows, jacobian, nothing)}, name="anchor_user_rows")
         self.q, self.s = np.zeros(m.nq), np.zeros(m.n_slack)
         x, p, r = (np.array(v, dtype=float) for v in (layer._x, layer._p, m.offsets))
-        self._keep = []
-        self.rows = self._trigger(lib[rows.name()], [self.q, x, p, r])
-        self.jacobian = self._trigger(lib[jacobian.name()], [self.q, self.s, x, p, r])
-        self.empty = self._trigger(lib["anchor_nothing"], [np.zeros(1)])
 
-    def _trigger(self, f: ca.Function, inputs):
-        buf, trigger = f.buffer()
-        outputs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        for i, a in enumerate(inputs):
-            buf.set_arg(i, memoryview(a))
-        for i, a in enumerate(outputs):
-            buf.set_res(i, memoryview(a))
-        self._keep.append((buf, inputs, outputs))
-        return trigger
+        def bound(f: ca.Function, inputs) -> BoundFunction:
+            return BoundFunction(lib[f.name()], dict(zip(lib[f.name()].name_in(), inputs)))
+
+        self._bound = {"user_rows": bound(rows, [self.q, x, p, r]),
+                       "user_jacobian": bound(jacobian, [self.q, self.s, x, p, r]),
+                       "buffer_call": bound(nothing, [np.zeros(1)])}
+        self.triggers = {key: f.trigger for key, f in self._bound.items()}
 
     def at(self, q, s):
         self.q[:], self.s[:] = q, s
@@ -301,8 +297,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
     solvers = [k for k, module in SOLVERS.items() if importlib.util.find_spec(module) is not None]
     called = user_functions(m)
     user = UserRows(m, layer, called)
-    names = ("command", "step", *solvers, "command_qp", "user_rows", "user_jacobian", "buffer_call") + (
-        ("acceleration",) if accel else ())
+    names = ("command", "step", *solvers, "command_qp", *user.triggers) + (("acceleration",) if accel else ())
     times = {k: np.empty(steps) for k in names}
     c, ptr = layer._c, layer._pointers
     # The states are the benchmark's: the step is timed a second time from where the command left it, and
@@ -332,7 +327,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
             times[solver][i] = clock() - t
         slacks.append(out["s_sync"].copy())
         user.at(q, slacks[-1])
-        for key, trigger in (("user_rows", user.rows), ("user_jacobian", user.jacobian), ("buffer_call", user.empty)):
+        for key, trigger in user.triggers.items():
             t = clock()
             trigger()
             times[key][i] = clock() - t
@@ -360,7 +355,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
             t = clock()
             filters.solve_daqp(*data)
             alone["daqp_alone"][i] = clock() - t
-    for key, trigger in (("user_rows", user.rows), ("user_jacobian", user.jacobian), ("buffer_call", user.empty)):
+    for key, trigger in user.triggers.items():
         alone[f"{key}_alone"] = np.empty(steps)
         for i, ((_, q, _), s) in enumerate(zip(history, slacks)):
             user.at(q, s)
@@ -373,6 +368,7 @@ def measure(name: str, steps: int, acceleration: bool, seed: int = 0, qp_solver:
     result.update(held_rows_max=max(held), held_rows_mean=float(np.mean(held)))
     own = {key + alone: max(0.0, result[key + alone]["median_us"] - result["buffer_call" + alone]["median_us"])
            for key in ("user_rows", "user_jacobian") for alone in ("", "_alone")}
+    result["user_own_us"] = own  # the medians less the trigger's own cost
     calls = None if called is None else {name: n for name, (_, n) in called.items()}
     if calls is not None:  # each against DAQP timed the same way: both alone (warm caches), both interleaved
         floor, interleaved = (calls["e"] * own["user_rows" + alone] + calls["jacobians"] * own["user_jacobian" + alone]
@@ -437,8 +433,7 @@ def main(argv=None):
                  f"{r['command_qp_alone']['median_us']:7.1f} {r['qp_over_map_daqp_alone']:13.2f} " if "daqp" in r
                  else "")
               + f"{r['compile_s']:9.1f} {r['qp_layer_s']:10.2f} "
-              + f"{r['user_rows_alone']['median_us'] - r['buffer_call_alone']['median_us']:5.2f} "
-              + f"{r['user_jacobian_alone']['median_us'] - r['buffer_call_alone']['median_us']:5.2f} "
+              + f"{r['user_own_us']['user_rows_alone']:5.2f} {r['user_own_us']['user_jacobian_alone']:5.2f} "
               + (f"{r['user_calls']['e']:2d}+{r['user_calls']['jacobians']:<2d} {r['user_floor_us']:6.1f} "
                  f"{r.get('floor_over_daqp', float('nan')):10.2f} {r.get('floor_over_daqp_interleaved', float('nan')):13.2f} "
                  if "user_calls" in r else f"{'SX':>5s} {'':6s} {'':10s} {'':13s} ")
